@@ -1,0 +1,1 @@
+"""torchnnm: nonlinear normal modes of structures by shooting and pseudo-arclength continuation."""

@@ -1,0 +1,208 @@
+"""Branch storage written point by point: ``branch.csv`` (one row per NNM) and ``branch.npz``.
+
+Every accepted point is appended to the CSV and flushed to disk before the next step starts, and
+the npz is replaced atomically, so a run killed at any moment leaves valid files holding every
+converged point. ``read_branch`` loads them back (also used to resume).
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .continuation import BranchPoint
+
+CSV_COLUMNS = (
+    "point",
+    "energy",
+    "freq_hz",
+    "period",
+    "residual",
+    "newton_iters",
+    "step_size",
+    "arclength",
+    "harmonic",
+    "rhs_evals",
+    "rejected_steps",
+)
+
+
+@dataclass(frozen=True)
+class Branch:
+    """A stored branch as arrays, one entry per point.
+
+    z0 : (points, 2n) initial states [m, m/s];  period, energy, freq_hz, arclength : (points,)
+    tangent : (points, 2n + 1) scaled unit tangents;  scaling : (2n + 1,) scale of ``(z0, T)``
+    table : the CSV columns as float arrays;  meta : run description (model, mode, stop reason)
+    """
+
+    z0: np.ndarray
+    period: np.ndarray
+    energy: np.ndarray
+    freq_hz: np.ndarray
+    arclength: np.ndarray
+    tangent: np.ndarray
+    scaling: np.ndarray
+    table: dict[str, np.ndarray]
+    meta: dict[str, Any]
+
+    def __len__(self) -> int:
+        return len(self.period)
+
+
+class BranchWriter:
+    """Appends points to ``DIR/branch.csv`` and rewrites ``DIR/branch.npz`` after each point.
+
+    Parameters
+    ----------
+    directory : output folder (created)
+    scaling : (2n + 1,) scale of the unknowns, stored for resuming
+    meta : JSON-serialisable description stored in ``DIR/run.json``
+    extra_columns : names of additional per-point CSV columns (e.g. stability), in order
+    append : continue an existing branch instead of starting a new one
+    """
+
+    def __init__(
+        self,
+        directory: str | Path,
+        *,
+        scaling: np.ndarray,
+        meta: Mapping[str, Any],
+        extra_columns: Sequence[str] = (),
+        append: bool = False,
+    ) -> None:
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self.columns = CSV_COLUMNS + tuple(extra_columns)
+        self.scaling = np.asarray(scaling, dtype=np.float64)
+        self.meta = dict(meta)
+        self._arrays: dict[str, list[np.ndarray]] = {k: [] for k in ("z0", "period", "energy", "freq_hz", "arclength", "tangent")}
+        csv_path = self.directory / "branch.csv"
+        if append:
+            existing = read_branch(self.directory)
+            for key in self._arrays:
+                self._arrays[key] = list(getattr(existing, key))
+            self._csv = csv_path.open("a", newline="")
+            self._writer = csv.writer(self._csv)
+        else:
+            self._csv = csv_path.open("w", newline="")
+            self._writer = csv.writer(self._csv)
+            self._writer.writerow(self.columns)
+            self._flush()
+        self.write_meta()
+
+    def append(self, point: BranchPoint, extra: Mapping[str, Any] | None = None) -> None:
+        """Store one converged point (CSV row flushed to disk, npz replaced atomically)."""
+        extra = dict(extra or {})
+        row = [
+            point.index,
+            repr(point.energy),
+            repr(point.freq_hz),
+            repr(point.period),
+            f"{point.residual:.6e}",
+            point.newton_iters,
+            repr(point.step_size),
+            repr(point.arclength),
+            point.harmonic,
+            point.n_rhs_evals,
+            point.rejected_steps,
+        ] + [extra.get(name, "") for name in self.columns[len(CSV_COLUMNS):]]
+        self._writer.writerow(row)
+        self._flush()
+        self._arrays["z0"].append(point.z0.detach().numpy().copy())
+        self._arrays["period"].append(np.float64(point.period))
+        self._arrays["energy"].append(np.float64(point.energy))
+        self._arrays["freq_hz"].append(np.float64(point.freq_hz))
+        self._arrays["arclength"].append(np.float64(point.arclength))
+        self._arrays["tangent"].append(point.tangent.detach().numpy().copy())
+        self._write_npz()
+
+    def write_meta(self, **updates: Any) -> None:
+        """Update and atomically rewrite ``run.json`` (e.g. with the stop reason)."""
+        self.meta.update(updates)
+        _atomic_write_bytes(self.directory / "run.json", json.dumps(self.meta, indent=2).encode())
+
+    def close(self) -> None:
+        self._csv.close()
+
+    def __enter__(self) -> BranchWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _flush(self) -> None:
+        self._csv.flush()
+        os.fsync(self._csv.fileno())
+
+    def _write_npz(self) -> None:
+        arrays = {key: np.asarray(values) for key, values in self._arrays.items()}
+        arrays["scaling"] = self.scaling
+        temporary = self.directory / "branch.npz.tmp"
+        with temporary.open("wb") as handle:
+            np.savez(handle, **arrays)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(temporary, self.directory / "branch.npz")
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    temporary = path.with_name(path.name + ".tmp")
+    temporary.write_bytes(data)
+    os.replace(temporary, path)
+
+
+def read_branch(directory: str | Path) -> Branch:
+    """Load ``branch.csv``, ``branch.npz`` and ``run.json`` from ``directory``.
+
+    The CSV is the source of truth for the number of points: if a run was killed between writing
+    the CSV row and the npz, the arrays are cut to the rows both files hold.
+    """
+    directory = Path(directory)
+    csv_path = directory / "branch.csv"
+    if not csv_path.is_file():
+        raise FileNotFoundError(f"{csv_path}: no branch.csv in this folder")
+    with csv_path.open(newline="") as handle:
+        rows = list(csv.reader(handle))
+    header, body = rows[0], [r for r in rows[1:] if len(r) == len(rows[0])]
+    table = {}
+    for i, name in enumerate(header):
+        values = [r[i] for r in body]
+        try:
+            table[name] = np.array([float(v) if v != "" else np.nan for v in values])
+        except ValueError:
+            table[name] = np.array(values, dtype=object)
+    npz_path = directory / "branch.npz"
+    if npz_path.is_file():
+        with np.load(npz_path) as archive:
+            arrays = {key: archive[key] for key in archive.files}
+    else:
+        arrays = {}
+    count = len(body)
+    size = arrays["z0"].shape[1] if "z0" in arrays and arrays["z0"].ndim == 2 else 0
+    if "period" in arrays:
+        count = min(count, len(arrays["period"]))
+    table = {key: value[:count] for key, value in table.items()}
+
+    def cut(key: str, shape: tuple[int, ...]) -> np.ndarray:
+        return arrays[key][:count] if key in arrays else np.zeros(shape)
+
+    meta_path = directory / "run.json"
+    meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+    return Branch(
+        z0=cut("z0", (0, size)),
+        period=cut("period", (0,)),
+        energy=cut("energy", (0,)),
+        freq_hz=cut("freq_hz", (0,)),
+        arclength=cut("arclength", (0,)),
+        tangent=cut("tangent", (0, size + 1)),
+        scaling=arrays.get("scaling", np.zeros(size + 1)),
+        table=table,
+        meta=meta,
+    )

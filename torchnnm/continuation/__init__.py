@@ -1,0 +1,15 @@
+"""Pseudo-arclength continuation of NNM branches."""
+from .config import ContinuationConfig, StepSizeConfig, StopConfig
+from .controller import BranchPoint, Continuation, ContinuationState
+from .start import StartGuess, linear_mode_start
+
+__all__ = [
+    "BranchPoint",
+    "Continuation",
+    "ContinuationConfig",
+    "ContinuationState",
+    "StartGuess",
+    "StepSizeConfig",
+    "StopConfig",
+    "linear_mode_start",
+]

@@ -1,0 +1,89 @@
+"""Frozen, validated settings of the continuation controller."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from ..newton import NewtonConfig
+
+
+@dataclass(frozen=True)
+class StepSizeConfig:
+    """Adaptive step-size rule.
+
+    Steps are relative: the predictor moves ``ds * |y|`` along the unit tangent, ``y`` being the
+    scaled unknowns ``(z0, T)``. ``ds = 0.05`` changes the orbit by about 5 % per step, which spaces
+    points evenly on the logarithmic energy axis of a frequency-energy plot.
+
+    ds : first step;  ds_min, ds_max : bounds
+    growth : factor after an easy step (at most ``easy_iterations`` corrections)
+    shrink : factor after a failed or rejected step (retried from the same point)
+    hard_shrink : factor after a step that needed more than ``hard_iterations`` corrections
+    """
+
+    ds: float = 0.05
+    ds_min: float = 1e-5
+    ds_max: float = 0.25
+    growth: float = 1.5
+    shrink: float = 0.5
+    hard_shrink: float = 0.7
+    easy_iterations: int = 2
+    hard_iterations: int = 4
+
+    def __post_init__(self) -> None:
+        if not 0 < self.ds_min <= self.ds <= self.ds_max:
+            raise ValueError(
+                "step sizes must satisfy 0 < ds_min <= ds <= ds_max; you passed "
+                f"ds_min={self.ds_min}, ds={self.ds}, ds_max={self.ds_max}"
+            )
+        if not (self.growth >= 1 and 0 < self.shrink < 1 and 0 < self.hard_shrink <= 1):
+            raise ValueError(
+                f"need growth >= 1 and 0 < shrink < 1, 0 < hard_shrink <= 1; you passed "
+                f"growth={self.growth}, shrink={self.shrink}, hard_shrink={self.hard_shrink}"
+            )
+
+
+@dataclass(frozen=True)
+class StopConfig:
+    """When a branch ends: after the first point beyond a bound, or after ``max_points`` points."""
+
+    energy_max: float = math.inf
+    energy_min: float = 0.0
+    freq_min_hz: float = 0.0
+    freq_max_hz: float = math.inf
+    max_points: int = 500
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.energy_min < self.energy_max:
+            raise ValueError(
+                f"need 0 <= energy_min < energy_max; you passed {self.energy_min}, {self.energy_max}"
+            )
+        if not 0 <= self.freq_min_hz < self.freq_max_hz:
+            raise ValueError(
+                f"need 0 <= freq_min_hz < freq_max_hz; you passed {self.freq_min_hz}, {self.freq_max_hz}"
+            )
+        if self.max_points < 1:
+            raise ValueError(f"max_points must be >= 1, got {self.max_points}")
+
+
+@dataclass(frozen=True)
+class ContinuationConfig:
+    """Everything the controller needs besides the problem itself.
+
+    max_turn_deg : branch-jumping guard, largest angle between consecutive tangents [deg]
+    max_harmonic : largest ``k`` tested when looking for a minimal period ``T / k``
+    harmonic_tol : relative distance ``|z(T/k) - z0| / |z0|`` below which ``T / k`` is a period
+    """
+
+    newton: NewtonConfig = field(default_factory=NewtonConfig)
+    step: StepSizeConfig = field(default_factory=StepSizeConfig)
+    stop: StopConfig = field(default_factory=StopConfig)
+    max_turn_deg: float = 30.0
+    max_harmonic: int = 10
+    harmonic_tol: float = 1e-4
+
+    def __post_init__(self) -> None:
+        if not 0 < self.max_turn_deg <= 180:
+            raise ValueError(f"max_turn_deg must be in (0, 180], got {self.max_turn_deg}")
+        if self.max_harmonic < 1:
+            raise ValueError(f"max_harmonic must be >= 1, got {self.max_harmonic}")

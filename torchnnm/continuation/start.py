@@ -1,0 +1,82 @@
+"""Starting guess of an NNM branch: a linear normal mode at low energy."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..model import DTYPE, StructuralModel
+
+#: Default start: the nonlinear forces are this fraction of the linear ones on the mode shape.
+NONLINEARITY_RATIO = 1e-4
+
+
+@dataclass(frozen=True)
+class StartGuess:
+    """Initial guess on mode ``mode`` (1-based): ``z0 = [a phi; 0]``, ``period = 2 pi / omega``.
+
+    phase_dof : the DOF with the largest modal amplitude, used by the velocity phase condition
+    """
+
+    mode: int
+    z0: torch.Tensor
+    period: float
+    energy: float
+    phase_dof: int
+
+
+def linear_mode_start(
+    model: StructuralModel, mode: int, *, energy: float | None = None
+) -> StartGuess:
+    """Start on linear mode ``mode`` (1-based, ascending frequency).
+
+    With ``energy=None`` the amplitude is chosen so that the nonlinear forces are
+    ``NONLINEARITY_RATIO`` of the linear ones on the mode shape, which does not depend on units;
+    a model without nonlinear elements starts at energy 1 J.
+    """
+    modes = model.linear_modes()
+    n = model.n_dofs
+    if not 1 <= mode <= n:
+        raise ValueError(f"mode must be between 1 and {n} (1-based, ascending frequency), got {mode}")
+    omega = float(modes.omega[mode - 1])
+    if omega <= 1e-8 * float(modes.omega.max()):
+        raise ValueError(f"mode {mode} is a rigid-body mode (frequency {omega / 2 / math.pi:.3g} Hz)")
+    shape = torch.as_tensor(modes.shapes[:, mode - 1], dtype=DTYPE)
+    phase_dof = int(np.argmax(np.abs(modes.shapes[:, mode - 1])))
+    if energy is None:
+        amplitude = _amplitude_for_ratio(model, shape, NONLINEARITY_RATIO)
+        energy = 0.5 * (amplitude * omega) ** 2
+    else:
+        if not energy > 0:
+            raise ValueError(f"start energy must be positive, got {energy}")
+        amplitude = math.sqrt(2.0 * energy) / omega
+    if shape[phase_dof] < 0:
+        shape = -shape
+    z0 = torch.cat([amplitude * shape, torch.zeros(n, dtype=DTYPE)])
+    return StartGuess(mode, z0, 2.0 * math.pi / omega, float(energy), phase_dof)
+
+
+def _amplitude_for_ratio(model: StructuralModel, shape: torch.Tensor, ratio: float) -> float:
+    """Modal amplitude where ``|f_nl(a phi)| = ratio * |K a phi|`` (bisection in log a)."""
+    zero = torch.zeros_like(shape)
+    linear = (model.stiffness @ shape).norm()
+
+    def force_ratio(amplitude: float) -> float:
+        with torch.no_grad():
+            nonlinear = model.nonlinear_force(amplitude * shape, zero).norm()
+        return float(nonlinear / (amplitude * linear))
+
+    if not len(model.elements) or force_ratio(1.0) == 0.0:
+        return math.sqrt(2.0) / float(torch.sqrt(shape @ model.stiffness @ shape))
+    low, high = -30.0, 30.0
+    for _ in range(200):
+        middle = 0.5 * (low + high)
+        if force_ratio(10.0**middle) < ratio:
+            low = middle
+        else:
+            high = middle
+        if high - low < 1e-6:
+            break
+    return 10.0 ** (0.5 * (low + high))

@@ -1,0 +1,41 @@
+"""Name -> integrator registry (as torchdiffeq's ``SOLVERS``).
+
+``make_integrator("torchdiffeq", method="dopri8", rtol=1e-10)`` builds one; structure-exploiting
+integrators register themselves here with :func:`register_integrator`.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+from .base import AbstractIntegrator, Propagation
+from .torchdiffeq_solver import TorchdiffeqIntegrator
+
+INTEGRATORS: dict[str, type[AbstractIntegrator]] = {}
+
+
+def register_integrator(cls: type[AbstractIntegrator]) -> type[AbstractIntegrator]:
+    """Make ``cls`` available under ``cls.name``."""
+    INTEGRATORS[cls.name] = cls
+    return cls
+
+
+def make_integrator(name: str, **options: Any) -> AbstractIntegrator:
+    """Build the integrator registered as ``name`` with its keyword options."""
+    if name not in INTEGRATORS:
+        raise ValueError(f"unknown integrator {name!r}; available: {sorted(INTEGRATORS)}")
+    try:
+        return INTEGRATORS[name](**options)
+    except TypeError as err:
+        raise ValueError(f"invalid options for integrator {name!r}: {err}") from None
+
+
+register_integrator(TorchdiffeqIntegrator)
+
+__all__ = [
+    "AbstractIntegrator",
+    "INTEGRATORS",
+    "Propagation",
+    "TorchdiffeqIntegrator",
+    "make_integrator",
+    "register_integrator",
+]

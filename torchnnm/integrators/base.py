@@ -1,0 +1,88 @@
+"""The contract of an integrator in the registry.
+
+An integrator propagates the state ``z = [x; v]`` of a :class:`~torchnnm.model.StructuralModel`
+over one period together with a batch of tangent vectors (the variational equations,
+seed Eqs. 11-12). Shooting and continuation only ever see this interface, so integrators that
+exploit structure (modal coordinates, low-rank nonlinearity) plug in without touching them.
+
+Implementer's contract
+----------------------
+1. ``propagate(model, z0, period, tangents=..., fractions=...)`` integrates ``z' = g(z)`` from
+   ``t = 0`` to ``t = period`` starting at ``z0`` of shape ``(2n,)`` or ``(B, 2n)``.
+2. It returns the states at ``t = f * period`` for each ``f`` in ``fractions`` (ascending, in
+   ``(0, 1]``, the last one ``1``) with shape ``(len(fractions), *z0.shape)``.
+3. When ``tangents`` ``(m, 2n)`` is given (only with an unbatched ``z0``), it also returns their
+   images ``dz(period)/dz0 @ tangent`` as rows ``(m, 2n)``: with ``tangents = I`` the rows are the
+   transposed monodromy matrix. Tangents must be the derivative of the map actually computed, so
+   Newton sees a consistent Jacobian.
+4. It counts vector-field evaluations in ``n_rhs_evals``.
+5. Accuracy options are relative, so results do not change with a uniform scaling of units.
+"""
+from __future__ import annotations
+
+import abc
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import ClassVar
+
+import torch
+
+from ..model import StructuralModel
+
+
+@dataclass(frozen=True)
+class Propagation:
+    """What an integrator returns for one period.
+
+    Attributes
+    ----------
+    states : (k, *z0.shape) states at the requested fractions of the period
+    tangents : (m, 2n) propagated tangent vectors at ``t = period``, or ``None``
+    n_rhs_evals : number of vector-field evaluations (each covering the whole batch)
+    """
+
+    states: torch.Tensor
+    tangents: torch.Tensor | None
+    n_rhs_evals: int
+
+
+class AbstractIntegrator(abc.ABC):
+    """Propagates a model's state, and optionally tangent vectors, over one period."""
+
+    name: ClassVar[str]
+
+    @abc.abstractmethod
+    def propagate(
+        self,
+        model: StructuralModel,
+        z0: torch.Tensor,
+        period: float,
+        *,
+        tangents: torch.Tensor | None = None,
+        fractions: Sequence[float] = (1.0,),
+    ) -> Propagation:
+        """Integrate over ``[0, period]`` [s]; see the module docstring for the contract."""
+
+
+def check_fractions(fractions: Sequence[float]) -> list[float]:
+    """Validate output fractions: ascending, within ``(0, 1]``, ending at ``1``."""
+    values = [float(f) for f in fractions]
+    if not values or values[-1] != 1.0:
+        raise ValueError(f"fractions must end with 1.0, got {values}")
+    if any(b <= a for a, b in zip(values, values[1:])) or values[0] <= 0.0:
+        raise ValueError(f"fractions must be ascending within (0, 1], got {values}")
+    return values
+
+
+def state_scale(model: StructuralModel, z0: torch.Tensor, period: float) -> torch.Tensor:
+    """Per-component magnitude ``(2n,)`` of the orbit through ``z0``, used for relative tolerances.
+
+    Displacements get ``max(|x0|, |v0| / w)`` and velocities ``w`` times that, ``w = 2 pi / period``,
+    so the scale follows any uniform change of length or mass units.
+    """
+    omega = 2.0 * torch.pi / period
+    x0, v0 = z0.reshape(-1, 2 * model.n_dofs).split(model.n_dofs, dim=-1)
+    length = torch.maximum(x0.abs().max(), v0.abs().max() / omega)
+    length = length.clamp_min(torch.finfo(z0.dtype).tiny)
+    n = model.n_dofs
+    return torch.cat([length.expand(n), (length * omega).expand(n)])

@@ -1,0 +1,111 @@
+"""The general-purpose integrator: torchdiffeq's solvers on the first-order system."""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+import torchdiffeq
+
+from ..model import StructuralModel
+from .base import AbstractIntegrator, Propagation, check_fractions, state_scale
+
+_ADAPTIVE = {"dopri8", "dopri5", "bosh3", "fehlberg2", "adaptive_heun"}
+_FIXED = {"euler", "midpoint", "heun2", "heun3", "rk4", "explicit_adams", "implicit_adams"}
+
+
+@dataclass(frozen=True)
+class TorchdiffeqIntegrator(AbstractIntegrator):
+    """Integrates ``z' = g(z)`` and the variational equations ``Phi' = dg/dz Phi`` with torchdiffeq.
+
+    Time is normalised to ``tau = t / period`` so one period is ``tau`` in ``[0, 1]``. The batch of
+    tangent vectors travels as extra rows of the state and shares the trajectory: their derivative
+    is one product with the vector field's Jacobian at the current state, which the model assembles
+    from autograd derivatives of its elements (no hand-derived Jacobians).
+
+    Parameters
+    ----------
+    method : torchdiffeq solver name (adaptive: dopri8, dopri5, bosh3, ...; fixed: rk4, ...)
+    rtol : relative tolerance of the adaptive error control
+    atol : absolute tolerance as a fraction of the orbit's scale (see ``state_scale``)
+    steps_per_period : step count for fixed-step methods
+    """
+
+    name = "torchdiffeq"
+    method: str = "dopri8"
+    rtol: float = 1e-10
+    atol: float = 1e-10
+    steps_per_period: int = 200
+    max_steps: int = 1_000_000
+
+    def __post_init__(self) -> None:
+        if self.method not in _ADAPTIVE | _FIXED:
+            raise ValueError(
+                f"method must be one of {sorted(_ADAPTIVE | _FIXED)}, got {self.method!r}"
+            )
+        if not (self.rtol > 0 and self.atol > 0):
+            raise ValueError(f"rtol and atol must be positive, got rtol={self.rtol}, atol={self.atol}")
+        if self.steps_per_period < 1:
+            raise ValueError(f"steps_per_period must be >= 1, got {self.steps_per_period}")
+
+    def propagate(
+        self,
+        model: StructuralModel,
+        z0: torch.Tensor,
+        period: float,
+        *,
+        tangents: torch.Tensor | None = None,
+        fractions: Sequence[float] = (1.0,),
+    ) -> Propagation:
+        times = torch.tensor([0.0, *check_fractions(fractions)], dtype=z0.dtype)
+        if tangents is not None and z0.ndim != 1:
+            raise ValueError("tangents can only be propagated with an unbatched z0 of shape (2n,)")
+        scale = state_scale(model, z0, period)
+        evaluations = [0]
+
+        def field_scaled(z: torch.Tensor) -> torch.Tensor:
+            return period * model.vector_field(z)
+
+        if tangents is None:
+            y0 = z0
+            atol = self.atol * scale
+
+            def rhs(_t: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+                evaluations[0] += 1
+                return field_scaled(y)
+        else:
+            y0 = torch.cat([z0.unsqueeze(0), tangents], dim=0)
+            tangent_size = (tangents / scale).abs().amax(dim=1, keepdim=True).clamp_min(1e-300)
+            atol = self.atol * torch.cat([scale.unsqueeze(0), scale * tangent_size], dim=0)
+
+            def rhs(_t: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+                evaluations[0] += 1
+                z = y[0]
+                operator = period * model.tangent_operator(z)
+                return torch.cat([field_scaled(z).unsqueeze(0), y[1:] @ operator.T], dim=0)
+
+        options: dict[str, object]
+        if self.method in _FIXED:
+            options = {"step_size": 1.0 / self.steps_per_period}
+        else:
+            # Land on every output time: dense-output interpolation is not error-controlled.
+            options = {"max_num_steps": self.max_steps, "step_t": times[1:]}
+            if tangents is not None:
+                # Steps are chosen on the trajectory alone and the tangents ride along through the
+                # same stages, so the monodromy is the exact derivative of the discrete map
+                # ("internal numerical differentiation") and Newton sees a consistent Jacobian.
+                options["norm"] = _trajectory_rms
+        with torch.no_grad():
+            solution = torchdiffeq.odeint(
+                rhs, y0, times, rtol=self.rtol, atol=atol, method=self.method, options=options
+            )
+        solution = solution[1:]
+        if tangents is None:
+            return Propagation(solution, None, evaluations[0])
+        return Propagation(solution[:, 0], solution[-1, 1:], evaluations[0])
+
+
+
+def _trajectory_rms(error_ratio: torch.Tensor) -> torch.Tensor:
+    """RMS of the error ratio over the trajectory row of an augmented ``(1 + m, 2n)`` state."""
+    return error_ratio[0].pow(2).mean().sqrt()

@@ -1,0 +1,124 @@
+"""TOML model files: ``[model]`` with mass, stiffness and DOF labels, plus ``[[nonlinearity]]`` tables.
+
+Example::
+
+    [model]
+    name = "twodof"
+    mass = [[1.0, 0.0], [0.0, 1.0]]      # inline array, or "M.mtx" / "M.npz" relative to this file
+    stiffness = [[2.0, -1.0], [-1.0, 2.0]]
+    dofs = ["1:1", "2:1"]                # optional labels "node:component"
+    [[nonlinearity]]
+    type = "cubic_spring"
+    dofs = ["1:1"]                       # one label: to ground; two labels: relative
+    k3 = 0.5
+"""
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..elements import ELEMENT_TYPES, AbstractElement, ElementSpecError
+from ..model import ModelError, StructuralModel
+from .matrices import MatrixReadError, read_matrix
+
+_MODEL_KEYS = {"name", "mass", "stiffness", "dofs"}
+
+
+class ModelFileError(ValueError):
+    """A model file is invalid; the message starts with ``FILE: KEY:`` and says what is expected."""
+
+    def __init__(self, path: Path | str, key: str, message: str) -> None:
+        super().__init__(f"{path}: {key}: {message}")
+        self.path = str(path)
+        self.key = key
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """Parse a TOML file, turning I/O and syntax problems into :class:`ModelFileError`."""
+    if not path.is_file():
+        raise ModelFileError(path, "(file)", "file not found")
+    try:
+        with path.open("rb") as handle:
+            return tomllib.load(handle)
+    except tomllib.TOMLDecodeError as err:
+        raise ModelFileError(path, "(syntax)", f"not valid TOML: {err}") from None
+
+
+def load_model(path: str | Path) -> StructuralModel:
+    """Build a :class:`StructuralModel` from a TOML model file (see the module docstring)."""
+    path = Path(path)
+    document = read_toml(path)
+    table = document.get("model")
+    if not isinstance(table, dict):
+        raise ModelFileError(path, "[model]", "missing table; it must give 'mass' and 'stiffness'")
+    unknown = sorted(set(table) - _MODEL_KEYS)
+    if unknown:
+        raise ModelFileError(path, f"[model].{unknown[0]}", f"unknown key; allowed: {sorted(_MODEL_KEYS)}")
+    mass = _matrix(path, table, "mass")
+    stiffness = _matrix(path, table, "stiffness")
+    labels = _labels(path, table, mass.shape[0])
+    elements = _elements(path, document.get("nonlinearity", []), labels)
+    name = str(table.get("name", path.stem))
+    try:
+        return StructuralModel(mass, stiffness, elements, dof_labels=labels, name=name)
+    except ModelError as err:
+        key = next((k for k in ("stiffness", "mass", "dofs") if str(err).startswith(k)), "model")
+        raise ModelFileError(path, f"[model].{key}", str(err)) from None
+
+
+def _matrix(path: Path, table: dict[str, Any], key: str) -> np.ndarray:
+    if key not in table:
+        raise ModelFileError(path, f"[model].{key}", "missing; give an inline array or a .mtx/.npz path")
+    try:
+        matrix = read_matrix(table[key], path.parent)
+    except MatrixReadError as err:
+        raise ModelFileError(path, f"[model].{key}", str(err)) from None
+    if matrix.ndim != 2 or matrix.shape[0] != matrix.shape[1]:
+        raise ModelFileError(path, f"[model].{key}", f"must be square, got shape {matrix.shape}")
+    if not np.isfinite(matrix).all():
+        raise ModelFileError(path, f"[model].{key}", "contains NaN or infinite entries")
+    return matrix
+
+
+def _labels(path: Path, table: dict[str, Any], n: int) -> list[str]:
+    labels = table.get("dofs")
+    if labels is None:
+        return [str(i) for i in range(n)]
+    if not isinstance(labels, list) or not all(isinstance(s, str) for s in labels):
+        raise ModelFileError(path, "[model].dofs", 'must be a list of strings like "12:3"')
+    if len(labels) != n:
+        raise ModelFileError(path, "[model].dofs", f"must hold {n} labels (one per DOF), got {len(labels)}")
+    duplicates = sorted({s for s in labels if labels.count(s) > 1})
+    if duplicates:
+        raise ModelFileError(path, "[model].dofs", f"labels must be unique; repeated: {duplicates}")
+    return labels
+
+
+def _elements(path: Path, tables: Any, labels: list[str]) -> list[AbstractElement]:
+    if not isinstance(tables, list):
+        raise ModelFileError(path, "[[nonlinearity]]", "must be an array of tables ([[nonlinearity]])")
+    index = {label: i for i, label in enumerate(labels)}
+    elements = []
+    for number, spec in enumerate(tables):
+        where = f"nonlinearity[{number}]"
+
+        def resolve_dof(label: str, key: str, where: str = where) -> int:
+            if label not in index:
+                raise ModelFileError(
+                    path, f"{where}.{key}", f"unknown DOF label {label!r}; known labels: {labels[:20]}"
+                )
+            return index[label]
+
+        type_name = spec.get("type")
+        if type_name not in ELEMENT_TYPES:
+            raise ModelFileError(
+                path, f"{where}.type", f"unknown nonlinearity type {type_name!r}; known: {sorted(ELEMENT_TYPES)}"
+            )
+        try:
+            elements.append(ELEMENT_TYPES[type_name].from_spec(spec, resolve_dof, len(labels)))
+        except ElementSpecError as err:
+            raise ModelFileError(path, where, str(err)) from None
+    return elements

@@ -1,0 +1,175 @@
+"""The structural model ``M x'' + K x + f_nl(x, x') = 0`` as a ``torch.nn.Module``."""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+import torch
+
+from .elements import AbstractElement
+
+DTYPE = torch.float64
+
+
+class ModelError(ValueError):
+    """Invalid structural matrices or labels; the message names the argument and the fix."""
+
+
+@dataclass(frozen=True)
+class LinearModes:
+    """Undamped linear normal modes, ascending in frequency.
+
+    Attributes
+    ----------
+    omega : (n,) circular frequencies [rad/s]
+    shapes : (n, n) mass-normalised mode shapes, one per column (``shapes' M shapes = I``)
+    """
+
+    omega: np.ndarray
+    shapes: np.ndarray
+
+    @property
+    def freq_hz(self) -> np.ndarray:
+        """(n,) natural frequencies [Hz]."""
+        return self.omega / (2.0 * np.pi)
+
+
+def _check_matrix(name: str, matrix: torch.Tensor, n: int | None) -> None:
+    if matrix.ndim != 2 or matrix.shape[0] != matrix.shape[1]:
+        raise ModelError(f"{name} must be a square matrix, got shape {tuple(matrix.shape)}")
+    if n is not None and matrix.shape[0] != n:
+        raise ModelError(f"{name} must be {n}x{n} like the mass matrix, got {tuple(matrix.shape)}")
+    if not torch.isfinite(matrix).all():
+        raise ModelError(f"{name} contains NaN or infinite entries")
+    scale = matrix.abs().max().clamp_min(torch.finfo(DTYPE).tiny)
+    asymmetry = (matrix - matrix.T).abs().max() / scale
+    if asymmetry > 1e-10:
+        raise ModelError(
+            f"{name} must be symmetric; max |A - A'| / max |A| = {asymmetry.item():.3g}"
+        )
+
+
+class StructuralModel(torch.nn.Module):
+    """Conservative (or later damped) structure with localised nonlinear elements.
+
+    Parameters
+    ----------
+    mass : (n, n) symmetric positive definite mass matrix [kg]
+    stiffness : (n, n) symmetric stiffness matrix [N/m]
+    elements : nonlinear elements, each an :class:`~torchnnm.elements.AbstractElement`
+    dof_labels : n labels ``"node:component"``; default ``"0", "1", ...``
+    name : model name used in outputs
+
+    The module holds ``M^-1 K`` and ``M^-1`` (float64 buffers) so the vector field is two dense
+    products; the state is ``z = [x; v]`` of shape ``(..., 2n)``.
+    """
+
+    def __init__(
+        self,
+        mass: torch.Tensor | np.ndarray,
+        stiffness: torch.Tensor | np.ndarray,
+        elements: Sequence[AbstractElement] = (),
+        *,
+        dof_labels: Sequence[str] | None = None,
+        name: str = "model",
+    ) -> None:
+        super().__init__()
+        mass = torch.as_tensor(mass, dtype=DTYPE)
+        stiffness = torch.as_tensor(stiffness, dtype=DTYPE)
+        _check_matrix("mass", mass, None)
+        n = mass.shape[0]
+        _check_matrix("stiffness", stiffness, n)
+        cholesky, info = torch.linalg.cholesky_ex(mass)
+        if info.item() != 0:
+            raise ModelError("mass must be positive definite (its Cholesky factorisation failed)")
+        labels = [str(i) for i in range(n)] if dof_labels is None else [str(s) for s in dof_labels]
+        if len(labels) != n:
+            raise ModelError(f"dof_labels must hold {n} labels, got {len(labels)}")
+        if len(set(labels)) != n:
+            raise ModelError("dof_labels must be unique")
+        for element in elements:
+            if element.n_dofs != n:
+                raise ModelError(
+                    f"element {element!r} was built for {element.n_dofs} DOFs, model has {n}"
+                )
+        self.name = name
+        self.dof_labels = tuple(labels)
+        self.elements = torch.nn.ModuleList(elements)
+        eye = torch.eye(n, dtype=DTYPE)
+        mass_inverse = torch.cholesky_solve(eye, cholesky)
+        self.register_buffer("mass", mass)
+        self.register_buffer("stiffness", stiffness)
+        self.register_buffer("mass_inverse", 0.5 * (mass_inverse + mass_inverse.T))
+        self.register_buffer("minv_stiffness", torch.cholesky_solve(stiffness, cholesky))
+
+    @property
+    def n_dofs(self) -> int:
+        """Number of DOFs ``n``; the state has ``2n`` entries."""
+        return self.mass.shape[0]
+
+    def dof_index(self, label: str) -> int:
+        """Index of the DOF called ``label``; raises ``KeyError`` listing the labels if unknown."""
+        try:
+            return self.dof_labels.index(label)
+        except ValueError:
+            raise KeyError(
+                f"unknown DOF label {label!r}; the model has {list(self.dof_labels)[:20]}"
+            ) from None
+
+    def nonlinear_force(self, x: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        """Sum of element forces ``f_nl(x, v)``, shape ``(..., n)`` [N]."""
+        force = torch.zeros_like(x)
+        for element in self.elements:
+            force = force + element.force(x, v)
+        return force
+
+    def acceleration(self, x: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        """``x'' = -M^-1 (K x + f_nl(x, v))``, shape ``(..., n)`` [m/s^2]."""
+        accel = -(x @ self.minv_stiffness.T)
+        if len(self.elements):
+            accel = accel - self.nonlinear_force(x, v) @ self.mass_inverse
+        return accel
+
+    def vector_field(self, z: torch.Tensor) -> torch.Tensor:
+        """State derivative ``g(z) = [v; x'']`` (seed Eq. 4), shape ``(..., 2n)``."""
+        x, v = z.split(self.n_dofs, dim=-1)
+        return torch.cat([v, self.acceleration(x, v)], dim=-1)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        return self.vector_field(z)
+
+    def tangent_operator(self, z: torch.Tensor) -> torch.Tensor:
+        """Jacobian ``dg/dz`` ``(2n, 2n)`` of the vector field at one state ``z`` ``(2n,)``.
+
+        ``[[0, I], [-M^-1 (K + df/dx), -M^-1 df/dv]]`` with the element Jacobians from autograd;
+        tangent vectors obey ``dz' = dg/dz dz`` (seed Eq. 11).
+        """
+        n = self.n_dofs
+        x, v = z.split(n)
+        stiffness = self.minv_stiffness
+        damping = torch.zeros_like(stiffness)
+        for element in self.elements:
+            element_stiffness, element_damping = element.jacobian(x, v)
+            stiffness = stiffness + self.mass_inverse @ element_stiffness
+            damping = damping + self.mass_inverse @ element_damping
+        eye = torch.eye(n, dtype=z.dtype)
+        top = torch.cat([torch.zeros_like(eye), eye], dim=1)
+        return torch.cat([top, torch.cat([-stiffness, -damping], dim=1)], dim=0)
+
+    def energy(self, z: torch.Tensor) -> torch.Tensor:
+        """Total energy ``1/2 v'Mv + 1/2 x'Kx + sum of element potentials``, shape ``(...)`` [J]."""
+        x, v = z.split(self.n_dofs, dim=-1)
+        kinetic = 0.5 * ((v @ self.mass) * v).sum(-1)
+        strain = 0.5 * ((x @ self.stiffness) * x).sum(-1)
+        total = kinetic + strain
+        for element in self.elements:
+            total = total + element.potential(x)
+        return total
+
+    def linear_modes(self) -> LinearModes:
+        """Undamped linear modes of ``(K, M)``, ascending, mass-normalised."""
+        eigenvalues, shapes = scipy.linalg.eigh(self.stiffness.numpy(), self.mass.numpy())
+        omega = np.sqrt(np.clip(eigenvalues, 0.0, None))
+        return LinearModes(omega=omega, shapes=shapes)

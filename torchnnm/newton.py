@@ -1,0 +1,166 @@
+"""Newton-Raphson corrector with the Moore-Penrose pseudo-inverse (seed Eq. 9).
+
+Unknowns are ``y = (z0, T)``. Each iteration solves, in the least-squares / minimum-norm sense,
+
+    [ dH/dz0  dH/dT ] [dz0]   [-H]
+    [ dh/dz0    0   ] [dT ] = [-h]
+    [   p_z'   p_T  ]         [ 0]     (last row only with a predictor tangent p)
+
+The last row makes the correction orthogonal to the predictor (pseudo-arclength). Without it the
+minimum-norm correction converges to the nearest point of the family (used for the first point).
+For a conservative system the first ``2n`` rows are rank-deficient by one (energy is conserved),
+hence the Moore-Penrose solution rather than a plain solve.
+
+All linear algebra happens in scaled unknowns ``y / scale`` so that results do not depend on the
+units of length and mass. Non-convergence is returned as a result, never raised.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+
+from .shooting import ShootingEvaluation, ShootingProblem
+
+
+@dataclass(frozen=True)
+class NewtonConfig:
+    """Corrector settings.
+
+    tol : convergence threshold on ``||H|| / ||z0||`` (seed: 1e-6)
+    max_iterations : corrections before giving up
+    divergence_factor : stop early when the residual grows by this factor over the best one
+    """
+
+    tol: float = 1e-6
+    max_iterations: int = 8
+    divergence_factor: float = 1e3
+
+    def __post_init__(self) -> None:
+        if not self.tol > 0:
+            raise ValueError(f"newton tol must be positive, got {self.tol}")
+        if self.max_iterations < 1:
+            raise ValueError(f"newton max_iterations must be >= 1, got {self.max_iterations}")
+
+
+@dataclass(frozen=True)
+class UnknownScaling:
+    """Characteristic sizes of the unknowns: ``state`` ``(2n,)`` [m, m/s] and ``period`` [s]."""
+
+    state: torch.Tensor
+    period: float
+
+    @property
+    def vector(self) -> torch.Tensor:
+        """(2n + 1,) scale of ``y = (z0, T)``."""
+        return torch.cat([self.state, self.state.new_tensor([self.period])])
+
+    def to_scaled(self, z0: torch.Tensor, period: float) -> torch.Tensor:
+        return torch.cat([z0, z0.new_tensor([period])]) / self.vector
+
+    def from_scaled(self, y: torch.Tensor) -> tuple[torch.Tensor, float]:
+        unscaled = y * self.vector
+        return unscaled[:-1], float(unscaled[-1])
+
+
+@dataclass(frozen=True)
+class CorrectionResult:
+    """Outcome of one corrector run.
+
+    converged : whether ``||H|| / ||z0|| < tol`` was reached
+    evaluation : shooting evaluation at the final iterate (with its monodromy)
+    iterations : number of corrections applied
+    residual_history : relative residual at each evaluated iterate
+    n_rhs_evals : vector-field evaluations spent
+    message : why it stopped
+    """
+
+    converged: bool
+    evaluation: ShootingEvaluation
+    iterations: int
+    residual_history: tuple[float, ...]
+    n_rhs_evals: int
+    message: str = field(default="")
+
+
+def scaled_jacobian(evaluation: ShootingEvaluation, scaling: UnknownScaling) -> torch.Tensor:
+    """Jacobian of ``[H / s; h / |dh|]`` with respect to ``y / scale``, ``(2n + 1, 2n + 1)``."""
+    size = evaluation.z0.shape[0]
+    row_scale = torch.cat([scaling.state, evaluation.jacobian[size, :size].norm().reshape(1)])
+    return evaluation.jacobian * scaling.vector.unsqueeze(0) / row_scale.unsqueeze(1)
+
+
+def _scaled_residual(evaluation: ShootingEvaluation, scaling: UnknownScaling) -> torch.Tensor:
+    size = evaluation.z0.shape[0]
+    phase_norm = evaluation.jacobian[size, :size].norm()
+    return torch.cat([evaluation.residual / scaling.state, (evaluation.phase / phase_norm).reshape(1)])
+
+
+def _moore_penrose_solve(
+    matrix: torch.Tensor, rhs: torch.Tensor, *, drop_smallest: bool
+) -> torch.Tensor:
+    """Minimum-norm least-squares solution by SVD.
+
+    Without the tangent row the square Jacobian has a one-dimensional null space (the family
+    direction), whose singular value is round-off: it is dropped so the Moore-Penrose inverse of
+    the exact rank-``2n`` matrix is applied instead of amplifying that noise.
+    """
+    u, singular, vh = torch.linalg.svd(matrix, full_matrices=False)
+    keep = singular > singular[0] * torch.finfo(matrix.dtype).eps * max(matrix.shape)
+    if drop_smallest:
+        keep[-1] = False
+    coefficients = (u.T @ rhs)[keep] / singular[keep]
+    return vh[keep].T @ coefficients
+
+
+def correct(
+    problem: ShootingProblem,
+    z0: torch.Tensor,
+    period: float,
+    *,
+    scaling: UnknownScaling,
+    config: NewtonConfig,
+    tangent: torch.Tensor | None = None,
+) -> CorrectionResult:
+    """Correct the guess ``(z0, period)`` onto a periodic orbit.
+
+    Parameters
+    ----------
+    z0 : (2n,) initial-state guess [m, m/s];  period : period guess [s]
+    scaling : unknown scaling used for the linear algebra
+    tangent : (2n + 1,) unit predictor direction in scaled unknowns; adds the orthogonality row
+    """
+    history: list[float] = []
+    n_rhs = 0
+    evaluation = problem.evaluate(z0, period)
+    n_rhs += evaluation.flow.n_rhs_evals
+    for iteration in range(config.max_iterations + 1):
+        residual = evaluation.relative_residual
+        history.append(residual)
+        phase_ok = abs(float(_scaled_residual(evaluation, scaling)[-1])) < config.tol
+        if residual < config.tol and phase_ok:
+            return CorrectionResult(True, evaluation, iteration, tuple(history), n_rhs, "converged")
+        if not torch.isfinite(evaluation.residual).all():
+            return CorrectionResult(False, evaluation, iteration, tuple(history), n_rhs,
+                                    "residual is not finite (the orbit blew up)")
+        if residual > config.divergence_factor * min(history):
+            return CorrectionResult(False, evaluation, iteration, tuple(history), n_rhs,
+                                    f"diverging: residual {residual:.3g} vs best {min(history):.3g}")
+        if iteration == config.max_iterations:
+            break
+        matrix = scaled_jacobian(evaluation, scaling)
+        rhs = -_scaled_residual(evaluation, scaling)
+        if tangent is not None:
+            matrix = torch.cat([matrix, tangent.unsqueeze(0)], dim=0)
+            rhs = torch.cat([rhs, rhs.new_zeros(1)])
+        step = _moore_penrose_solve(matrix, rhs, drop_smallest=tangent is None)
+        y = scaling.to_scaled(evaluation.z0, evaluation.period) + step
+        z0, period = scaling.from_scaled(y)
+        if not period > 0:
+            return CorrectionResult(False, evaluation, iteration + 1, tuple(history), n_rhs,
+                                    f"the correction made the period non-positive ({period:.3g} s)")
+        evaluation = problem.evaluate(z0, period)
+        n_rhs += evaluation.flow.n_rhs_evals
+    return CorrectionResult(False, evaluation, config.max_iterations, tuple(history), n_rhs,
+                            f"no convergence in {config.max_iterations} iterations "
+                            f"(residual {history[-1]:.3g} > tol {config.tol:g})")

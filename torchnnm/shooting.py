@@ -1,0 +1,152 @@
+"""Shooting residual and phase conditions for periodic orbits of the autonomous system.
+
+The augmented two-point boundary-value problem (seed Eq. 6) is
+
+    H(z0, T) = z(T; z0) - z0 = 0,     h(z0) = 0,
+
+with Jacobian blocks ``dH/dz0 = Phi - I`` (seed Eq. 10), ``dH/dT = g(z(T))`` and ``dh/dz0``.
+
+Phase conditions
+----------------
+``VelocityPhase(dof)``: ``h = v_dof(0)``; the orbit starts where DOF ``dof`` reaches an extremum.
+  Every periodic orbit has such instants, so it is always satisfiable; it is the usual choice for
+  backbones (Peeters et al. 2009). The *all-velocities-zero* condition is NOT used: it only holds
+  for synchronous motions and fails on internal-resonance tongues.
+``OrthogonalPhase``: ``h = g(z_a)' (z0 - z_a)`` with ``z_a`` the last converged point (Poincaré
+  section through the anchor, orthogonal to the flow there). It is valid for any periodic orbit,
+  synchronous or not, and is re-anchored after each accepted point.
+"""
+from __future__ import annotations
+
+import abc
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+
+from .flow import Flow, FlowResult
+from .model import StructuralModel
+
+
+class AbstractPhaseCondition(abc.ABC):
+    """Scalar condition ``h(z0) = 0`` that removes the time-shift freedom of periodic orbits."""
+
+    @abc.abstractmethod
+    def value(self, z0: torch.Tensor) -> torch.Tensor:
+        """``h(z0)``, a 0-d tensor with units of the state."""
+
+    @abc.abstractmethod
+    def gradient(self, z0: torch.Tensor) -> torch.Tensor:
+        """``dh/dz0``, shape ``(2n,)``."""
+
+    def anchored(self, z0: torch.Tensor, model: StructuralModel) -> AbstractPhaseCondition:
+        """The condition to use after ``z0`` was accepted (default: unchanged)."""
+        return self
+
+
+@dataclass(frozen=True)
+class VelocityPhase(AbstractPhaseCondition):
+    """``h = v_dof(0) = 0`` for the DOF index ``dof`` (0-based)."""
+
+    dof: int
+    n_dofs: int
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.dof < self.n_dofs:
+            raise ValueError(f"phase dof must be in 0..{self.n_dofs - 1}, got {self.dof}")
+
+    def value(self, z0: torch.Tensor) -> torch.Tensor:
+        return z0[self.n_dofs + self.dof]
+
+    def gradient(self, z0: torch.Tensor) -> torch.Tensor:
+        grad = torch.zeros_like(z0)
+        grad[self.n_dofs + self.dof] = 1.0
+        return grad
+
+
+@dataclass(frozen=True)
+class OrthogonalPhase(AbstractPhaseCondition):
+    """``h = d' (z0 - z_a) = 0`` with ``d = g(z_a) / |g(z_a)|`` at the anchor state ``z_a``."""
+
+    anchor: torch.Tensor
+    direction: torch.Tensor
+
+    @classmethod
+    def at(cls, z0: torch.Tensor, model: StructuralModel) -> OrthogonalPhase:
+        """Condition anchored at ``z0``: the section through ``z0`` orthogonal to the flow."""
+        with torch.no_grad():
+            velocity = model.vector_field(z0)
+        norm = velocity.norm()
+        if not norm > 0:
+            raise ValueError("cannot anchor an orthogonal phase condition at an equilibrium (g(z0) = 0)")
+        return cls(anchor=z0.clone(), direction=velocity / norm)
+
+    def value(self, z0: torch.Tensor) -> torch.Tensor:
+        return self.direction @ (z0 - self.anchor)
+
+    def gradient(self, z0: torch.Tensor) -> torch.Tensor:
+        return self.direction
+
+    def anchored(self, z0: torch.Tensor, model: StructuralModel) -> OrthogonalPhase:
+        return OrthogonalPhase.at(z0, model)
+
+
+@dataclass(frozen=True)
+class ShootingEvaluation:
+    """Residuals and Jacobian of the augmented shooting problem at ``(z0, period)``.
+
+    Attributes
+    ----------
+    z0 : (2n,) initial state;  period : [s]
+    residual : (2n,) ``H = z(T) - z0``;  phase : 0-d ``h(z0)``
+    jacobian : (2n + 1, 2n + 1) ``[[Phi - I, g(z(T))], [dh/dz0, 0]]`` (seed Eq. 8 matrix)
+    flow : the underlying :class:`~torchnnm.flow.FlowResult` (monodromy, samples, work)
+    """
+
+    z0: torch.Tensor
+    period: float
+    residual: torch.Tensor
+    phase: torch.Tensor
+    jacobian: torch.Tensor
+    flow: FlowResult
+
+    @property
+    def relative_residual(self) -> float:
+        """``||H|| / ||z0||``, the seed's convergence measure."""
+        return float(self.residual.norm() / self.z0.norm().clamp_min(torch.finfo(self.z0.dtype).tiny))
+
+
+class ShootingProblem:
+    """``F(z0, T) = [H; h]`` for one model, flow and phase condition."""
+
+    def __init__(
+        self, flow: Flow, phase: AbstractPhaseCondition, *, fractions: Sequence[float] = (1.0,)
+    ) -> None:
+        self.flow = flow
+        self.phase = phase
+        self.fractions = tuple(fractions)
+
+    @property
+    def model(self) -> StructuralModel:
+        return self.flow.model
+
+    def with_phase(self, phase: AbstractPhaseCondition) -> ShootingProblem:
+        """The same problem with another phase condition."""
+        return ShootingProblem(self.flow, phase, fractions=self.fractions)
+
+    def evaluate(self, z0: torch.Tensor, period: float) -> ShootingEvaluation:
+        """Integrate one period with the monodromy and assemble residuals and Jacobian."""
+        flow = self.flow.evaluate(z0, period, with_monodromy=True, fractions=self.fractions)
+        size = z0.shape[0]
+        jacobian = torch.zeros(size + 1, size + 1, dtype=z0.dtype)
+        jacobian[:size, :size] = flow.monodromy - torch.eye(size, dtype=z0.dtype)
+        jacobian[:size, size] = flow.velocity_end
+        jacobian[size, :size] = self.phase.gradient(z0)
+        return ShootingEvaluation(
+            z0=z0,
+            period=float(period),
+            residual=flow.z_end - z0,
+            phase=self.phase.value(z0),
+            jacobian=jacobian,
+            flow=flow,
+        )
