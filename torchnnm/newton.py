@@ -30,17 +30,23 @@ class NewtonConfig:
     tol : convergence threshold on ``||H|| / ||z0||`` (seed: 1e-6)
     max_iterations : corrections before giving up
     divergence_factor : stop early when the residual grows by this factor over the best one
+    max_stalls : stop early after this many corrections that did not reduce the residual
+        (a Newton iteration that converges at all contracts quickly; waiting longer only costs
+        integrations before the step-size controller retries with a smaller step)
     """
 
     tol: float = 1e-6
     max_iterations: int = 8
     divergence_factor: float = 1e3
+    max_stalls: int = 2
 
     def __post_init__(self) -> None:
         if not self.tol > 0:
             raise ValueError(f"newton tol must be positive, got {self.tol}")
         if self.max_iterations < 1:
             raise ValueError(f"newton max_iterations must be >= 1, got {self.max_iterations}")
+        if self.max_stalls < 1:
+            raise ValueError(f"newton max_stalls must be >= 1, got {self.max_stalls}")
 
 
 @dataclass(frozen=True)
@@ -146,6 +152,11 @@ def correct(
         if residual > config.divergence_factor * min(history):
             return CorrectionResult(False, evaluation, iteration, tuple(history), n_rhs,
                                     f"diverging: residual {residual:.3g} vs best {min(history):.3g}")
+        stalls = sum(later >= earlier for earlier, later in zip(history, history[1:]))
+        if stalls >= config.max_stalls:
+            return CorrectionResult(False, evaluation, iteration, tuple(history), n_rhs,
+                                    f"stalled: residual did not decrease in {stalls} iterations "
+                                    f"(history {', '.join(f'{r:.2g}' for r in history)})")
         if iteration == config.max_iterations:
             break
         matrix = scaled_jacobian(evaluation, scaling)

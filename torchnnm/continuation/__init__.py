@@ -2,6 +2,7 @@
 from .config import ContinuationConfig, StepSizeConfig, StopConfig
 from .controller import BranchPoint, Continuation, ContinuationState
 from .start import StartGuess, linear_mode_start
+from .switching import branch_from_event
 
 __all__ = [
     "BranchPoint",
@@ -11,5 +12,6 @@ __all__ = [
     "StartGuess",
     "StepSizeConfig",
     "StopConfig",
+    "branch_from_event",
     "linear_mode_start",
 ]

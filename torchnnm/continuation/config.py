@@ -4,6 +4,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from ..events import DetectionConfig
+from ..floquet import FloquetConfig
 from ..newton import NewtonConfig
 
 
@@ -70,6 +72,7 @@ class StopConfig:
 class ContinuationConfig:
     """Everything the controller needs besides the problem itself.
 
+    floquet : multiplier classification tolerances;  detection : event detection / localisation
     max_turn_deg : branch-jumping guard, largest angle between consecutive tangents [deg]
     max_harmonic : largest ``k`` tested when looking for a minimal period ``T / k``
     harmonic_tol : relative distance ``|z(T/k) - z0| / |z0|`` below which ``T / k`` is a period
@@ -78,6 +81,8 @@ class ContinuationConfig:
     newton: NewtonConfig = field(default_factory=NewtonConfig)
     step: StepSizeConfig = field(default_factory=StepSizeConfig)
     stop: StopConfig = field(default_factory=StopConfig)
+    floquet: FloquetConfig = field(default_factory=FloquetConfig)
+    detection: DetectionConfig = field(default_factory=DetectionConfig)
     max_turn_deg: float = 30.0
     max_harmonic: int = 10
     harmonic_tol: float = 1e-4

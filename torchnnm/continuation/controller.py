@@ -6,17 +6,23 @@ callers can store it before the next step starts.
 """
 from __future__ import annotations
 
+import logging
 import math
+import warnings
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 
+from ..events import Event, Probe, detect, locate
+from ..floquet import FloquetResult, floquet_analysis
 from ..integrators.base import state_scale
 from ..newton import CorrectionResult, UnknownScaling, correct, scaled_jacobian
 from ..shooting import ShootingEvaluation, ShootingProblem
 from .config import ContinuationConfig
 from .step_size import next_step_size, retry_step_size
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -36,6 +42,8 @@ class BranchPoint:
     monodromy : (2n, 2n) ``dz(T)/dz0`` at the converged point
     n_rhs_evals : vector-field evaluations spent on this point (including rejected tries)
     rejected_steps : failed tries before this point was accepted
+    floquet : non-trivial multipliers and stability (``None`` when detection is disabled)
+    events : special points located between the previous point and this one
     """
 
     index: int
@@ -52,15 +60,27 @@ class BranchPoint:
     monodromy: torch.Tensor
     n_rhs_evals: int
     rejected_steps: int
+    floquet: FloquetResult | None = None
+    events: tuple[Event, ...] = ()
+
+    @property
+    def stable(self) -> bool | None:
+        """Linear stability from the Floquet multipliers, ``None`` when not computed."""
+        return None if self.floquet is None else self.floquet.stable
 
 
 @dataclass(frozen=True)
 class ContinuationState:
-    """Everything needed to take the next step, also used to resume a stored branch."""
+    """Everything needed to take the next step, also used to resume a stored branch.
+
+    at_branch_point : ``point`` is a branch point where a switched branch starts; its tangent is
+        one of two null vectors and the energy slope there is zero, so no fold is reported from it
+    """
 
     point: BranchPoint
     ds: float
     scaling: UnknownScaling
+    at_branch_point: bool = False
 
 
 def harmonic_fractions(max_harmonic: int) -> tuple[float, ...]:
@@ -92,18 +112,20 @@ class Continuation:
         self.stop_reason: str | None = None
         self._guess = (z0, float(period))
         self._resume = resume
+        self.scaling: UnknownScaling | None = None if resume is None else resume.scaling
 
     def __iter__(self) -> Iterator[BranchPoint]:
         config = self.config
         if self._resume is None:
             z0, period = self._guess
             scaling = UnknownScaling(state_scale(self.problem.model, z0, period), period)
+            self.scaling = scaling
             first = correct(self.problem, z0, period, scaling=scaling, config=config.newton)
             if not first.converged:
                 self.stop_reason = f"the first point did not converge: {first.message}"
                 return
             tangent = self._tangent(first.evaluation, scaling, previous=None)
-            point = self._point(first, 0, tangent, 0.0, 0.0, first.n_rhs_evals, 0)
+            point = self._point(first, 0, tangent, 0.0, 0.0, first.n_rhs_evals, 0, scaling)
             yield point
             state = ContinuationState(point, config.step.ds, scaling)
         else:
@@ -135,7 +157,11 @@ class Continuation:
                     y_new = scaling.to_scaled(result.evaluation.z0, result.evaluation.period)
                     arclength = point.arclength + float((y_new - y).norm())
                     new_point = self._point(result, point.index + 1, tangent, ds, arclength,
-                                            spent, rejected)
+                                            spent, rejected, scaling)
+                    if new_point.floquet is not None:
+                        events = self._events(point, new_point, problem, scaling, step_length,
+                                              folds=not state.at_branch_point)
+                        new_point = replace(new_point, events=tuple(events))
                     yield new_point
                     self.problem = problem
                     ds_next = next_step_size(ds, result.iterations, self.config.step)
@@ -143,12 +169,38 @@ class Continuation:
                 message = (f"tangent turned by {math.degrees(math.acos(max(-1.0, turn))):.1f} deg "
                            f"> max_turn_deg={self.config.max_turn_deg:g} (possible branch jump)")
             rejected += 1
+            logger.info("step from point %d with ds=%.3g rejected: %s", point.index, ds, message)
             retry = retry_step_size(ds, self.config.step)
             if retry is None:
                 self.stop_reason = (f"step size fell below ds_min={self.config.step.ds_min:g} "
                                     f"after point {point.index}: {message}")
                 return None
             ds = retry
+
+    def switch_state(self, event: Event, *, direction: int = 1) -> ContinuationState | None:
+        """Start of the branch that bifurcates at the located branch point ``event``.
+
+        At a branch point the augmented Jacobian has a two-dimensional null space holding the
+        current tangent; the new branch starts along the null vector orthogonal to it (``direction``
+        +1 or -1 picks the half-branch). Returns ``None`` when the point does not re-converge.
+        """
+        if self.scaling is None:
+            raise ValueError("switch_state needs a continuation that has produced its first point")
+        if direction not in (1, -1):
+            raise ValueError(f"direction must be +1 or -1, got {direction}")
+        scaling = self.scaling
+        problem = self.problem.with_phase(self.problem.phase.anchored(event.z0, self.problem.model))
+        result = correct(problem, event.z0, event.period, scaling=scaling, config=self.config.newton,
+                         tangent=event.tangent)
+        if not result.converged:
+            return None
+        _, _, vh = torch.linalg.svd(scaled_jacobian(result.evaluation, scaling))
+        null_space = vh[-2:]
+        along = null_space @ event.tangent
+        branch = null_space.T @ torch.stack([-along[1], along[0]])
+        branch = direction * branch / branch.norm()
+        point = self._point(result, 0, branch, 0.0, 0.0, result.n_rhs_evals, 0, scaling)
+        return ContinuationState(point, self.config.step.ds, scaling, at_branch_point=True)
 
     def _tangent(
         self, evaluation: ShootingEvaluation, scaling: UnknownScaling, previous: torch.Tensor | None
@@ -159,12 +211,72 @@ class Continuation:
         if previous is not None:
             orientation = float(tangent @ previous)
         else:
-            size = evaluation.z0.shape[0]
-            z0 = evaluation.z0.detach().requires_grad_(True)
-            with torch.enable_grad():
-                (energy_gradient,) = torch.autograd.grad(self.problem.model.energy(z0), z0)
-            orientation = float(energy_gradient @ (tangent[:size] * scaling.state))
+            orientation = self._energy_slope(evaluation.z0, tangent, scaling)
         return -tangent if orientation < 0 else tangent
+
+    def _energy_slope(self, z0: torch.Tensor, tangent: torch.Tensor, scaling: UnknownScaling) -> float:
+        """``dE/ds`` along the scaled tangent (sign gives the direction of growing energy)."""
+        z0 = z0.detach().requires_grad_(True)
+        with torch.enable_grad():
+            (energy_gradient,) = torch.autograd.grad(self.problem.model.energy(z0), z0)
+        return float(energy_gradient @ (tangent[:-1] * scaling.state))
+
+    def _probe(self, point: BranchPoint, scaling: UnknownScaling) -> Probe:
+        return Probe(
+            energy=point.energy,
+            freq_hz=1.0 / point.period,
+            period=point.period,
+            arclength=point.arclength,
+            energy_slope=self._energy_slope(point.z0, point.tangent, scaling),
+            period_slope=float(point.tangent[-1]),
+            floquet=point.floquet,
+            z0=point.z0,
+            tangent=point.tangent,
+            y=scaling.to_scaled(point.z0, point.period),
+        )
+
+    def _events(
+        self,
+        a: BranchPoint,
+        b: BranchPoint,
+        problem: ShootingProblem,
+        scaling: UnknownScaling,
+        sigma_b: float,
+        *,
+        folds: bool,
+    ) -> list[Event]:
+        """Detect and locate the events between consecutive points ``a`` and ``b``."""
+        detection = self.config.detection
+        if not detection.enabled:
+            return []
+        if b.floquet is not None and not b.floquet.reliable:
+            warnings.warn(
+                f"point {b.index}: trivial Floquet multipliers drift by {b.floquet.trivial_drift:.2e} "
+                f"> drift_tol={self.config.floquet.drift_tol:g}; stability events are not detected "
+                "here (tighten the integrator or Newton tolerance)",
+                stacklevel=3,
+            )
+        probe_a, probe_b = self._probe(a, scaling), self._probe(b, scaling)
+        y_a = scaling.to_scaled(a.z0, a.period)
+
+        def probe_at(sigma: float, guess: torch.Tensor) -> Probe | None:
+            z_guess, period_guess = scaling.from_scaled(guess)
+            result = correct(problem, z_guess, period_guess, scaling=scaling,
+                             config=self.config.newton, tangent=a.tangent)
+            if not result.converged:
+                return None
+            tangent = self._tangent(result.evaluation, scaling, previous=a.tangent)
+            y = scaling.to_scaled(result.evaluation.z0, result.evaluation.period)
+            point = self._point(result, a.index, tangent, 0.0, a.arclength + float((y - y_a).norm()),
+                                0, 0, scaling)
+            return self._probe(point, scaling)
+
+        return [
+            locate(kind, probe_a, probe_b, sigma_b, probe_at, scale=float(y_a.norm()),
+                   after_point=a.index, config=detection)
+            for kind in detect(probe_a, probe_b)
+            if folds or not kind.endswith("fold")
+        ]
 
     def _point(
         self,
@@ -175,11 +287,16 @@ class Continuation:
         arclength: float,
         spent: int,
         rejected: int,
+        scaling: UnknownScaling,
     ) -> BranchPoint:
         evaluation = result.evaluation
         with torch.no_grad():
             energy = float(self.problem.model.energy(evaluation.z0))
         harmonic = self._harmonic(evaluation)
+        floquet = None
+        if self.config.detection.enabled:
+            floquet = floquet_analysis(self.problem.model, evaluation.z0, evaluation.flow.monodromy,
+                                       tangent[:-1] * scaling.state, self.config.floquet)
         return BranchPoint(
             index=index,
             z0=evaluation.z0,
@@ -195,6 +312,7 @@ class Continuation:
             monodromy=evaluation.flow.monodromy,
             n_rhs_evals=spent,
             rejected_steps=rejected,
+            floquet=floquet,
         )
 
     def _harmonic(self, evaluation: ShootingEvaluation) -> int:

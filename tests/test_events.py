@@ -1,0 +1,133 @@
+"""Events located along branches, checked against independent scipy computations."""
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+from scipy.optimize import brentq
+
+from floquet_references import duffing_period, duffing_quintic_period, hill_trace
+from torchnnm.continuation import Continuation, ContinuationConfig, StopConfig, linear_mode_start
+from torchnnm.elements import AbstractElement, ConnectionElement, CubicSpring
+from torchnnm.events import write_events_csv
+from torchnnm.flow import Flow
+from torchnnm.integrators import TorchdiffeqIntegrator
+from torchnnm.model import StructuralModel
+from torchnnm.shooting import ShootingProblem, VelocityPhase
+
+
+class QuadraticCoupling(AbstractElement):
+    """Potential ``c x_a x_b^2`` (a test element that is not a connection: generic autograd path)."""
+
+    type_name = "test_quadratic_coupling"
+
+    def __init__(self, n_dofs: int, a: int, b: int, c: float) -> None:
+        super().__init__(n_dofs, [a, b])
+        self.c = c
+
+    def force(self, x: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        a, b = self.dofs
+        force = torch.zeros_like(x)
+        force = force + torch.nn.functional.one_hot(torch.tensor(a), self.n_dofs).to(x) * (self.c * x[..., b] ** 2).unsqueeze(-1)
+        force = force + torch.nn.functional.one_hot(torch.tensor(b), self.n_dofs).to(x) * (2 * self.c * x[..., a] * x[..., b]).unsqueeze(-1)
+        return force
+
+    def potential(self, x: torch.Tensor) -> torch.Tensor:
+        a, b = self.dofs
+        return self.c * x[..., a] * x[..., b] ** 2
+
+    @classmethod
+    def from_spec(cls, spec: Mapping[str, Any], resolve_dof: Callable[[str, str], int], n_dofs: int):
+        raise NotImplementedError
+
+
+class QuinticSpring(ConnectionElement):
+    """``k3 d^3 + k5 d^5``: hardening then softening, so the frequency has a maximum (a fold)."""
+
+    type_name = "test_quintic_spring"
+
+    def __init__(self, n_dofs: int, dofs: Sequence[int], k3: float, k5: float) -> None:
+        super().__init__(n_dofs, dofs)
+        self.k3, self.k5 = k3, k5
+
+    def law(self, d, d_dot):
+        return self.k3 * d**3 + self.k5 * d**5
+
+    def law_potential(self, d):
+        return 0.25 * self.k3 * d**4 + self.k5 * d**6 / 6.0
+
+    @classmethod
+    def from_spec(cls, spec, resolve_dof, n_dofs):
+        raise NotImplementedError
+
+
+def _run(model: StructuralModel, mode: int, energy_max: float, *, max_points: int = 60, freq_min: float = 0.0):
+    guess = linear_mode_start(model, mode)
+    problem = ShootingProblem(Flow(model, TorchdiffeqIntegrator(rtol=1e-10, atol=1e-10)),
+                              VelocityPhase(guess.phase_dof, model.n_dofs))
+    config = ContinuationConfig(stop=StopConfig(energy_max=energy_max, max_points=max_points,
+                                                freq_min_hz=freq_min))
+    continuation = Continuation(problem, guess.z0, guess.period, config)
+    points = list(continuation)
+    return points, [event for point in points for event in point.events]
+
+
+@pytest.fixture(scope="module")
+def period_doubling_branch():
+    # x1'' + x1 + x1^3 + c x2^2 = 0,  x2'' + w0^2 x2 + 2 c x1 x2 = 0 with w0 = 0.7, c = 0.2.
+    w0, c = 0.7, 0.2
+    model = StructuralModel(torch.eye(2, dtype=torch.float64),
+                            torch.diag(torch.tensor([1.0, w0**2], dtype=torch.float64)),
+                            [CubicSpring(2, [0], 1.0), QuadraticCoupling(2, 0, 1, c)])
+    return (w0, c), _run(model, 2, energy_max=6.0)
+
+
+def test_period_doubling_enter_and_exit_located_against_hill_equation(period_doubling_branch):
+    (w0, c), (points, events) = period_doubling_branch
+    doublings = [e for e in events if e.type == "pd"]
+    assert [e.status for e in doublings] == ["located", "located"]
+    for event, bracket in zip(doublings, [(0.4, 1.0), (1.2, 2.2)]):
+        amplitude = brentq(lambda a: hill_trace(a, w0, c) + 2.0, *bracket, xtol=1e-13)
+        energy = 0.5 * amplitude**2 + 0.25 * amplitude**4
+        assert abs(event.energy - energy) / energy < 1e-4
+        assert abs(event.freq_hz - 1.0 / duffing_period(amplitude)) * duffing_period(amplitude) < 1e-4
+    assert not [e for e in events if e.type in ("bp", "ns")]
+    # Stability flags switch at the events: unstable strictly between them.
+    unstable = [p.index for p in points if not p.stable]
+    assert unstable and all(doublings[0].after_point < i <= doublings[1].after_point for i in unstable)
+
+
+def test_branch_point_of_linearly_coupled_duffing_pair_against_hill_equation():
+    # Two identical Duffing oscillators, coupling -0.2: the in-phase NNM (mode 2) loses stability
+    # where the antisymmetric Hill equation w'' + (0.6 + 3 u^2) w = 0 has trace +2.
+    stiffness = torch.tensor([[0.8, 0.2], [0.2, 0.8]], dtype=torch.float64)
+    model = StructuralModel(torch.eye(2, dtype=torch.float64), stiffness,
+                            [CubicSpring(2, [0], 1.0), CubicSpring(2, [1], 1.0)])
+    points, events = _run(model, 2, energy_max=3.0)
+    branch_points = [e for e in events if e.type == "bp"]
+    assert len(branch_points) == 1 and branch_points[0].status == "located"
+    amplitude = brentq(lambda a: hill_trace(a, np.sqrt(0.6), 1.0, parametric_power=2) - 2.0, 0.2, 1.2, xtol=1e-13)
+    energy = 2.0 * (0.5 * amplitude**2 + 0.25 * amplitude**4)
+    assert abs(branch_points[0].energy - energy) / energy < 1e-4
+
+
+def test_frequency_fold_located_against_energy_integral(tmp_path):
+    k3, k5 = 1.0, -0.1
+    model = StructuralModel([[1.0]], [[1.0]], [QuinticSpring(1, [0], k3, k5)])
+    points, events = _run(model, 1, energy_max=8.0, max_points=80, freq_min=0.05)
+    folds = [e for e in events if e.type == "fold"]
+    assert len(folds) == 1 and folds[0].detail == "frequency fold" and folds[0].status == "located"
+
+    def slope(a: float, h: float = 1e-5) -> float:
+        return (duffing_quintic_period(a + h, k3, k5) - duffing_quintic_period(a - h, k3, k5)) / (2 * h)
+
+    amplitude = brentq(slope, 0.5, 3.0, xtol=1e-12)
+    energy = 0.5 * amplitude**2 + 0.25 * k3 * amplitude**4 + k5 * amplitude**6 / 6.0
+    assert abs(folds[0].energy - energy) / energy < 1e-4
+    assert abs(folds[0].freq_hz * duffing_quintic_period(amplitude, k3, k5) - 1.0) < 1e-6
+    write_events_csv(events, tmp_path / "events.csv")
+    header = (tmp_path / "events.csv").read_text().splitlines()[0].split(",")
+    assert header[:5] == ["type", "energy", "freq_hz", "arclength", "status"]

@@ -1,0 +1,82 @@
+"""Floquet multipliers: closed forms for linear systems, the trivial-pair watchdog, symplectic pairs."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from torchnnm.continuation import Continuation, ContinuationConfig, StopConfig, linear_mode_start
+from torchnnm.floquet import FloquetConfig, floquet_analysis, symplectic_form
+from torchnnm.flow import Flow
+from torchnnm.integrators import TorchdiffeqIntegrator
+from torchnnm.io import load_model
+from torchnnm.examples import example_path
+from torchnnm.model import StructuralModel
+from torchnnm.shooting import ShootingProblem, VelocityPhase
+
+
+def _branch(model: StructuralModel, mode: int, *, energy_max: float, rtol: float = 1e-10, **start):
+    guess = linear_mode_start(model, mode, **start)
+    flow = Flow(model, TorchdiffeqIntegrator(rtol=rtol, atol=rtol))
+    problem = ShootingProblem(flow, VelocityPhase(guess.phase_dof, model.n_dofs))
+    config = ContinuationConfig(stop=StopConfig(energy_max=energy_max, max_points=6))
+    continuation = Continuation(problem, guess.z0, guess.period, config)
+    return list(continuation), continuation
+
+
+def test_linear_system_multipliers_match_closed_form_and_report_no_event():
+    # Linear 2-DOF chain: on mode 1 (period T1) the other mode contributes exp(+-i w2 T1).
+    model = StructuralModel([[1.0, 0.0], [0.0, 1.0]], [[2.0, -1.0], [-1.0, 2.0]])
+    points, _ = _branch(model, 1, energy_max=50.0)
+    assert len(points) >= 3
+    expected_angle = 2.0 * math.pi * math.sqrt(3.0) % (2.0 * math.pi)
+    expected = np.array([np.exp(-1j * expected_angle), np.exp(1j * expected_angle)])
+    for point in points:
+        multipliers = np.sort_complex(point.floquet.multipliers)
+        assert np.allclose(multipliers, np.sort_complex(expected), atol=1e-7)
+        assert np.allclose(np.abs(multipliers), 1.0, atol=1e-8)
+        assert point.floquet.stable and point.floquet.reliable
+        assert point.floquet.trivial_drift < 1e-6
+        assert point.events == ()
+
+
+def test_trivial_pair_is_one_to_1e6_on_the_seed_example_at_default_tolerances():
+    model = load_model(example_path("twodof"))
+    for mode in (1, 2):
+        guess = linear_mode_start(model, mode)
+        problem = ShootingProblem(Flow(model), VelocityPhase(guess.phase_dof, 2))
+        config = ContinuationConfig(stop=StopConfig(energy_max=10.0, max_points=8))
+        points = list(Continuation(problem, guess.z0, guess.period, config))
+        drifts = [p.floquet.trivial_drift for p in points]
+        assert max(drifts) < 1e-6, drifts
+        for point in points:  # reciprocal pairs: the product of the non-trivial pair is 1
+            assert abs(np.prod(point.floquet.multipliers) - 1.0) < 1e-6
+
+
+def test_monodromy_is_symplectic_so_deflation_is_exact():
+    model = load_model(example_path("twodof"))
+    z0 = torch.tensor([1.2, 0.7, 0.0, 0.3], dtype=torch.float64)
+    monodromy = Flow(model, TorchdiffeqIntegrator(rtol=1e-11, atol=1e-11)).evaluate(z0, 5.0).monodromy
+    form = symplectic_form(model)
+    assert torch.allclose(monodromy.T @ form @ monodromy, form, atol=1e-8)
+
+
+def test_unreliable_points_are_flagged_when_drift_exceeds_tolerance():
+    model = load_model(example_path("twodof"))
+    guess = linear_mode_start(model, 1, energy=1.0)
+    flow = Flow(model, TorchdiffeqIntegrator(rtol=1e-10, atol=1e-10))
+    # A non-periodic state: the "trivial" block is far from the identity.
+    evaluation = flow.evaluate(guess.z0, guess.period * 1.05)
+    direction = torch.zeros(4, dtype=torch.float64)
+    direction[0] = 1.0
+    result = floquet_analysis(model, guess.z0, evaluation.monodromy, direction, FloquetConfig(drift_tol=1e-4))
+    assert result.trivial_drift > 1e-4
+    assert not result.reliable
+
+
+@pytest.mark.parametrize("name", ["stability_tol", "real_tol", "drift_tol"])
+def test_floquet_config_rejects_non_positive_tolerances(name):
+    with pytest.raises(ValueError, match=name):
+        FloquetConfig(**{name: 0.0})

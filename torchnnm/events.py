@@ -1,0 +1,243 @@
+"""Bifurcation and turning-point events along a branch: detection, bracketing and localisation.
+
+Test quantities between consecutive points ``a`` and ``b``:
+
+``fold``  sign change of ``dE/ds`` (turning point in energy) or of ``dT/ds`` (in frequency);
+``bp``    change of the number of real multipliers > 1: a pair collided at +1 (k:1 tongue onset);
+``pd``    change of the number of real multipliers < -1: a pair collided at -1 (period doubling);
+``ns``    change of the number of complex multipliers off the circle (Neimark-Sacker / Krein).
+
+Counting multipliers rather than following the sign of ``det(A - I)`` also catches two pairs that
+cross at once (the determinant keeps its sign there). Events are only reported between points
+whose trivial-pair drift is within tolerance. Localisation shrinks a bracket of pseudo-arclength
+``sigma`` from ``a`` (corrected points on the hyperplane ``p_a'(y - y_a) = sigma``) until it is
+below ``locate_tol`` relative to ``|y_a|``.
+"""
+from __future__ import annotations
+
+import csv
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+
+from .floquet import FloquetResult
+
+EventType = Literal["fold", "bp", "pd", "ns"]
+EVENT_COLUMNS = ("type", "energy", "freq_hz", "arclength", "status", "detail", "after_point",
+                 "period", "multipliers_before", "multipliers_after")
+
+
+@dataclass(frozen=True)
+class DetectionConfig:
+    """Event detection settings.
+
+    enabled : compute events at all
+    locate_tol : localisation stops when the bracket is below ``locate_tol * |y_a|`` (the energy
+        of the event is then known to about ``2 * locate_tol`` relative; test functions carry
+        integration noise of ~1e-6, so much tighter values only cost time)
+    max_bisections : cap on bisection steps per event (status stays ``guess`` if reached)
+    """
+
+    enabled: bool = True
+    locate_tol: float = 1e-5
+    max_bisections: int = 30
+
+    def __post_init__(self) -> None:
+        if not self.locate_tol > 0:
+            raise ValueError(f"locate_tol must be positive, got {self.locate_tol}")
+        if self.max_bisections < 0:
+            raise ValueError(f"max_bisections must be >= 0, got {self.max_bisections}")
+
+
+@dataclass(frozen=True)
+class Probe:
+    """What localisation needs of a corrected point: its test quantities and location."""
+
+    energy: float
+    freq_hz: float
+    period: float
+    arclength: float
+    energy_slope: float
+    period_slope: float
+    floquet: FloquetResult | None
+    z0: torch.Tensor
+    tangent: torch.Tensor
+    y: torch.Tensor
+
+
+@dataclass(frozen=True)
+class Event:
+    """A special point between branch points ``after_point`` and ``after_point + 1``.
+
+    type : fold | bp | pd | ns;  status : located | guess
+    detail : e.g. "energy fold", "1 pair at +1"
+    energy [J], freq_hz [Hz], period [s], arclength : location of the (located) point
+    multipliers_before / multipliers_after : non-trivial multipliers at the bracket ends
+    z0 : the located orbit;  tangent : scaled direction of the parent branch there (branch
+        switching starts along the null vector orthogonal to it)
+    """
+
+    type: EventType
+    status: Literal["located", "guess"]
+    detail: str
+    after_point: int
+    energy: float
+    freq_hz: float
+    period: float
+    arclength: float
+    multipliers_before: np.ndarray
+    multipliers_after: np.ndarray
+    z0: torch.Tensor
+    tangent: torch.Tensor
+
+
+def _counts(floquet: FloquetResult) -> dict[str, int]:
+    return {"bp": floquet.n_positive, "pd": floquet.n_negative, "ns": floquet.n_complex}
+
+
+def _test_value(kind: str, probe: Probe) -> float:
+    """Quantity whose change across the bracket signals the event ``kind``."""
+    if kind == "energy fold":
+        return float(np.sign(probe.energy_slope))
+    if kind == "frequency fold":
+        return float(np.sign(probe.period_slope))
+    assert probe.floquet is not None
+    return float(_counts(probe.floquet)[kind])
+
+
+def detect(a: Probe, b: Probe) -> list[str]:
+    """Kinds of change between consecutive points: 'energy fold', 'frequency fold', 'bp', 'pd', 'ns'."""
+    kinds = [k for k in ("energy fold", "frequency fold") if _test_value(k, a) * _test_value(k, b) < 0]
+    if a.floquet is not None and b.floquet is not None and a.floquet.reliable and b.floquet.reliable:
+        kinds += [k for k in ("bp", "pd", "ns") if _test_value(k, a) != _test_value(k, b)]
+    return kinds
+
+
+def _smooth_value(kind: str, probe: Probe) -> float | None:
+    """A smooth test function that changes sign at a single event of ``kind``, if there is one.
+
+    Folds: the energy or period slope. bp / pd: ``det(A -+ I)`` over the non-trivial multipliers,
+    which changes sign when one pair crosses +1 / -1 (not for two at once: then counts are used).
+    """
+    if kind == "energy fold":
+        return probe.energy_slope
+    if kind == "frequency fold":
+        return probe.period_slope
+    if kind in ("bp", "pd") and probe.floquet is not None:
+        shift = 1.0 if kind == "bp" else -1.0
+        return float(np.real(np.prod(probe.floquet.multipliers - shift)))
+    return None
+
+
+def locate(
+    kind: str,
+    a: Probe,
+    b: Probe,
+    sigma_b: float,
+    probe_at: Callable[[float, torch.Tensor], Probe | None],
+    *,
+    scale: float,
+    after_point: int,
+    config: DetectionConfig,
+) -> Event:
+    """Shrink the bracket ``(0, sigma_b)`` of pseudo-arclength from ``a`` around the event.
+
+    With a smooth test function that changes sign across the bracket the Illinois variant of
+    regula falsi is used (superlinear); otherwise, e.g. for a symmetric double crossing, plain
+    bisection on the multiplier count. ``probe_at(sigma)`` corrects the point at ``sigma``
+    from the guess ``y`` interpolated between the bracket ends (``None`` when the corrector fails;
+    the event then keeps status ``guess``).
+    """
+    left_value = _test_value(kind, a)
+    f_low, f_high = _smooth_value(kind, a), _smooth_value(kind, b)
+    smooth = f_low is not None and f_high is not None and f_low * f_high < 0
+    low, high = 0.0, sigma_b
+    low_probe, high_probe = a, b
+    status: Literal["located", "guess"] = "guess"
+    last_side = 0
+    for _ in range(config.max_bisections + 1):
+        if high - low <= config.locate_tol * scale:
+            status = "located"
+            break
+        if smooth:
+            middle = (low * f_high - high * f_low) / (f_high - f_low)
+            middle = min(max(middle, low + 0.01 * (high - low)), high - 0.01 * (high - low))
+        else:
+            middle = 0.5 * (low + high)
+        weight = (middle - low) / (high - low)
+        probe = probe_at(middle, low_probe.y + weight * (high_probe.y - low_probe.y))
+        if probe is None:
+            break
+        if smooth:
+            value = _smooth_value(kind, probe)
+            assert value is not None
+            if value == 0.0:
+                low = high = middle
+                low_probe = high_probe = probe
+                status = "located"
+                break
+            if value * f_low > 0:
+                low, f_low, low_probe = middle, value, probe
+                f_high = f_high / 2 if last_side == -1 else f_high
+                last_side = -1
+            else:
+                high, f_high, high_probe = middle, value, probe
+                f_low = f_low / 2 if last_side == 1 else f_low
+                last_side = 1
+        elif _test_value(kind, probe) == left_value:
+            low, low_probe = middle, probe
+        else:
+            high, high_probe = middle, probe
+    best = high_probe if kind in ("bp", "pd", "ns") else _closer_to_extremum(kind, low_probe, high_probe)
+    type_name: EventType = "fold" if kind.endswith("fold") else kind  # type: ignore[assignment]
+    detail = kind if type_name == "fold" else _crossing_detail(kind, a, b)
+    return Event(
+        type=type_name,
+        status=status,
+        detail=detail,
+        after_point=after_point,
+        energy=best.energy,
+        freq_hz=best.freq_hz,
+        period=best.period,
+        arclength=best.arclength,
+        multipliers_before=a.floquet.multipliers if a.floquet else np.array([]),
+        multipliers_after=b.floquet.multipliers if b.floquet else np.array([]),
+        z0=best.z0,
+        # At a branch point the null space is two-dimensional and the SVD picks either null
+        # vector; the parent branch's direction is the one from the start of the bracket.
+        tangent=a.tangent if type_name != "fold" else best.tangent,
+    )
+
+
+def _closer_to_extremum(kind: str, low: Probe, high: Probe) -> Probe:
+    if kind == "energy fold":
+        return low if abs(low.energy_slope) < abs(high.energy_slope) else high
+    return low if abs(low.period_slope) < abs(high.period_slope) else high
+
+
+def _crossing_detail(kind: str, a: Probe, b: Probe) -> str:
+    change = int(_test_value(kind, b) - _test_value(kind, a))
+    where = {"bp": "+1", "pd": "-1", "ns": "a complex value"}[kind]
+    verb = "left the unit circle" if change > 0 else "returned to the unit circle"
+    count = abs(change) // 2 if kind == "ns" else abs(change)
+    return f"{count} multiplier(s) {verb} at {where}"
+
+
+def _format_multipliers(values: np.ndarray) -> str:
+    return " ".join(f"{v.real:.8g}{v.imag:+.8g}j" for v in values)
+
+
+def write_events_csv(events: Sequence[Event], path: str | Path) -> None:
+    """Write ``events.csv`` with columns ``type, energy, freq_hz, arclength, status, ...``."""
+    with Path(path).open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(EVENT_COLUMNS)
+        for event in events:
+            writer.writerow([event.type, repr(event.energy), repr(event.freq_hz), repr(event.arclength),
+                             event.status, event.detail, event.after_point, repr(event.period),
+                             _format_multipliers(event.multipliers_before),
+                             _format_multipliers(event.multipliers_after)])

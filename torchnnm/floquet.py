@@ -1,0 +1,122 @@
+"""Floquet multipliers of a periodic orbit of a conservative system, with the trivial pair deflated.
+
+For ``M x'' + K x + f(x) = 0`` the monodromy ``Phi`` is symplectic for the form
+``w(a, b) = a_x' M b_v - a_v' M b_x``. Two multipliers are +1 with the invariant subspace
+``V = span{g(z0), p_z}`` (flow direction and family tangent; ``Phi p_z = p_z - p_T g``); the
+symplectic complement ``W = {w : w(w, g) = w(w, p_z) = 0}`` is invariant as well and carries the
+``2n - 2`` non-trivial multipliers, which come in reciprocal (and conjugate) pairs.
+
+Deflating through ``W`` instead of discarding "the two eigenvalues closest to 1" keeps a
+non-trivial pair that collides at +1 (the onset of a k:1 tongue) from being mistaken for the
+trivial one. The trivial pair is a Jordan block, whose eigenvalues react to a perturbation ``e``
+like ``1 +- sqrt(e)``; its drift is therefore measured by the mean ``tr(B)/2`` and the product
+``det(B)`` of the pair (``B`` = ``Phi`` restricted to ``V``), which move linearly with ``e``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .model import StructuralModel
+
+
+@dataclass(frozen=True)
+class FloquetConfig:
+    """Classification tolerances.
+
+    stability_tol : a multiplier is off the unit circle when ``| |mu| - 1 | > stability_tol``
+    real_tol : a multiplier is real when ``|Im mu| < real_tol``
+    drift_tol : largest trivial-pair drift at which stability and events are trusted
+    """
+
+    stability_tol: float = 1e-5
+    real_tol: float = 1e-7
+    drift_tol: float = 1e-4
+
+    def __post_init__(self) -> None:
+        for name in ("stability_tol", "real_tol", "drift_tol"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
+class FloquetResult:
+    """Multipliers of one orbit.
+
+    multipliers : (2n - 2,) complex non-trivial multipliers, sorted by angle then modulus
+    trivial : (2,) complex eigenvalues of the trivial block (informative only, see module doc)
+    trivial_drift : ``max(|tr B / 2 - 1|, |det B - 1|)``, the accuracy check of the point
+    n_positive, n_negative, n_complex : multipliers off the circle that are real > 0, real < 0,
+        and complex (Krein quadruplets); changes of these counts are bp, pd and ns events
+    reliable : ``trivial_drift <= drift_tol``; when False no event is reported here
+    """
+
+    multipliers: np.ndarray
+    trivial: np.ndarray
+    trivial_drift: float
+    n_positive: int
+    n_negative: int
+    n_complex: int
+    reliable: bool
+
+    @property
+    def stable(self) -> bool:
+        """Linearly stable: every non-trivial multiplier on the unit circle (to stability_tol)."""
+        return self.n_positive + self.n_negative + self.n_complex == 0
+
+    @property
+    def max_modulus(self) -> float:
+        return float(np.abs(self.multipliers).max()) if self.multipliers.size else 1.0
+
+
+def symplectic_form(model: StructuralModel) -> torch.Tensor:
+    """Matrix ``J`` ``(2n, 2n)`` with ``w(a, b) = a' J b`` for states ``z = [x; v]``."""
+    n = model.n_dofs
+    form = torch.zeros(2 * n, 2 * n, dtype=model.mass.dtype)
+    form[:n, n:] = model.mass
+    form[n:, :n] = -model.mass
+    return form
+
+
+def floquet_analysis(
+    model: StructuralModel,
+    z0: torch.Tensor,
+    monodromy: torch.Tensor,
+    family_direction: torch.Tensor,
+    config: FloquetConfig = FloquetConfig(),
+) -> FloquetResult:
+    """Non-trivial multipliers from the monodromy already computed for Newton.
+
+    Parameters
+    ----------
+    z0 : (2n,) initial state of the converged orbit
+    monodromy : (2n, 2n) ``dz(T)/dz0``
+    family_direction : (2n,) state part of the branch tangent (unscaled)
+    """
+    with torch.no_grad():
+        flow_direction = model.vector_field(z0)
+    trivial_basis = torch.stack([flow_direction, family_direction], dim=1)
+    trivial_basis, _ = torch.linalg.qr(trivial_basis)
+    constraints = (symplectic_form(model) @ trivial_basis).T
+    _, _, vh = torch.linalg.svd(constraints, full_matrices=True)
+    complement = vh[2:].T
+    reduced = complement.T @ monodromy @ complement
+    block = trivial_basis.T @ monodromy @ trivial_basis
+    drift = max(abs(float(torch.trace(block)) / 2.0 - 1.0), abs(float(torch.linalg.det(block)) - 1.0))
+    multipliers = np.linalg.eigvals(reduced.numpy())
+    order = np.lexsort((np.abs(multipliers), np.angle(multipliers)))
+    multipliers = multipliers[order]
+    off_circle = np.abs(np.abs(multipliers) - 1.0) > config.stability_tol
+    real = np.abs(multipliers.imag) < config.real_tol
+    outside = np.abs(multipliers) > 1.0
+    return FloquetResult(
+        multipliers=multipliers,
+        trivial=np.linalg.eigvals(block.numpy()),
+        trivial_drift=drift,
+        n_positive=int(np.sum(off_circle & real & (multipliers.real > 0) & outside)),
+        n_negative=int(np.sum(off_circle & real & (multipliers.real < 0) & outside)),
+        n_complex=int(np.sum(off_circle & ~real & outside)),
+        reliable=drift <= config.drift_tol,
+    )
