@@ -88,24 +88,33 @@ class TorchdiffeqIntegrator(AbstractIntegrator):
         if self.method in _FIXED:
             options = {"step_size": 1.0 / self.steps_per_period}
         else:
-            # Land on every output time: dense-output interpolation is not error-controlled.
-            options = {"max_num_steps": self.max_steps, "step_t": times[1:]}
+            options = {"max_num_steps": self.max_steps}
             if tangents is not None:
-                # Steps are chosen on the trajectory alone and the tangents ride along through the
-                # same stages, so the monodromy is the exact derivative of the discrete map
-                # ("internal numerical differentiation") and Newton sees a consistent Jacobian.
-                options["norm"] = _trajectory_rms
+                # The error control covers every row: the trajectory alone (the slow mode on a
+                # backbone) would leave the fast modes carried by the tangents unresolved and give
+                # spurious Floquet multipliers. The tangents go through the same stages as the
+                # trajectory, so they stay the exact derivative of the discrete map.
+                options["norm"] = _worst_row_rms
+        # One solve per output interval, each ending exactly on its output time: torchdiffeq's
+        # dense output is not error-controlled, and its ``step_t`` pointer can stall when a step
+        # lands on an output time, so later outputs would silently be interpolated.
+        outputs, y = [], y0
         with torch.no_grad():
-            solution = torchdiffeq.odeint(
-                rhs, y0, times, rtol=self.rtol, atol=atol, method=self.method, options=options
-            )
-        solution = solution[1:]
+            for start, end in zip(times[:-1], times[1:]):
+                interval = torch.stack([start, end])
+                if self.method not in _FIXED:
+                    options["step_t"] = interval[1:]
+                y = torchdiffeq.odeint(
+                    rhs, y, interval, rtol=self.rtol, atol=atol, method=self.method, options=options
+                )[-1]
+                outputs.append(y)
+        solution = torch.stack(outputs)
         if tangents is None:
             return Propagation(solution, None, evaluations[0])
         return Propagation(solution[:, 0], solution[-1, 1:], evaluations[0])
 
 
 
-def _trajectory_rms(error_ratio: torch.Tensor) -> torch.Tensor:
-    """RMS of the error ratio over the trajectory row of an augmented ``(1 + m, 2n)`` state."""
-    return error_ratio[0].pow(2).mean().sqrt()
+def _worst_row_rms(error_ratio: torch.Tensor) -> torch.Tensor:
+    """Largest row RMS of the error ratio of an augmented ``(1 + m, 2n)`` state."""
+    return error_ratio.pow(2).mean(dim=-1).sqrt().max()
