@@ -1,0 +1,27 @@
+# Two commands for a newcomer:  `make demo` (set up + main job)  and  `make test` (set up + tests).
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+OUT ?= runs/twodof
+
+.PHONY: setup demo test benchmark
+
+setup: $(VENV)/.installed
+
+# torch is installed first and pinned: it is a CPU build that pip finds on this machine's disk;
+# an open-ended torch requirement would pull a multi-GB CUDA build.
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e ".[test]"
+	touch $@
+
+demo: setup
+	$(BIN)/torchnnm backbone twodof --mode 1 --energy-max 100 --out $(OUT)/s11p
+	$(BIN)/torchnnm backbone twodof --mode 2 --energy-max 100 --out $(OUT)/s11m
+
+test: setup
+	$(BIN)/python -m pytest -q
+
+benchmark: setup
+	$(BIN)/python benchmarks/engine.py
