@@ -61,6 +61,9 @@ class StructuralModel(torch.nn.Module):
     elements : nonlinear elements, each an :class:`~torchnnm.elements.AbstractElement`
     dof_labels : n labels ``"node:component"``; default ``"0", "1", ...``
     name : model name used in outputs
+    damping : (n, n) symmetric viscous damping matrix ``C`` [N s/m]; ``None`` (default) is undamped.
+        Only :meth:`forced_vector_field` uses it: the NNM solvers (``vector_field``,
+        ``tangent_operator``, ``energy``) always see the undamped, unforced system.
 
     The module holds ``M^-1 K`` and ``M^-1`` (float64 buffers) so the vector field is two dense
     products; the state is ``z = [x; v]`` of shape ``(..., 2n)``.
@@ -74,6 +77,7 @@ class StructuralModel(torch.nn.Module):
         *,
         dof_labels: Sequence[str] | None = None,
         name: str = "model",
+        damping: torch.Tensor | np.ndarray | None = None,
     ) -> None:
         super().__init__()
         mass = torch.as_tensor(mass, dtype=DTYPE)
@@ -103,6 +107,12 @@ class StructuralModel(torch.nn.Module):
         self.register_buffer("stiffness", stiffness)
         self.register_buffer("mass_inverse", 0.5 * (mass_inverse + mass_inverse.T))
         self.register_buffer("minv_stiffness", torch.cholesky_solve(stiffness, cholesky))
+        if damping is None:
+            damping = torch.zeros_like(mass)
+        damping = torch.as_tensor(damping, dtype=DTYPE)
+        _check_matrix("damping", damping, n)
+        self.register_buffer("damping", damping)
+        self.register_buffer("minv_damping", torch.cholesky_solve(damping, cholesky))
 
     @property
     def n_dofs(self) -> int:
@@ -136,6 +146,16 @@ class StructuralModel(torch.nn.Module):
         """State derivative ``g(z) = [v; x'']`` (seed Eq. 4), shape ``(..., 2n)``."""
         x, v = z.split(self.n_dofs, dim=-1)
         return torch.cat([v, self.acceleration(x, v)], dim=-1)
+
+    def forced_vector_field(self, z: torch.Tensor, force: torch.Tensor) -> torch.Tensor:
+        """Damped, forced state derivative ``[v; M^-1 (f - C v - K x - f_nl(x, v))]``, ``(..., 2n)``.
+
+        ``z`` is ``(..., 2n)`` [m, m/s] and ``force`` the external force ``(..., n)`` [N]; leading
+        dimensions broadcast, so a batch of excitation levels is one call.
+        """
+        x, v = z.split(self.n_dofs, dim=-1)
+        accel = self.acceleration(x, v) - v @ self.minv_damping.T + force @ self.mass_inverse
+        return torch.cat([v.expand_as(accel), accel], dim=-1)
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         return self.vector_field(z)

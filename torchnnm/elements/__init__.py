@@ -6,7 +6,11 @@ A new element type becomes available to model files (and to every solver) by sub
 from __future__ import annotations
 
 from .base import AbstractElement, ConnectionElement, ElementSpecError
+from .clearance_spring import ClearanceSpring
 from .cubic_spring import CubicSpring
+from .dry_friction import DryFriction
+from .nonlinear_damper import NonlinearDamper
+from .polynomial_spring import PolynomialSpring
 
 ELEMENT_TYPES: dict[str, type[AbstractElement]] = {}
 
@@ -20,12 +24,20 @@ def register_element(cls: type[AbstractElement]) -> type[AbstractElement]:
 
 
 register_element(CubicSpring)
+register_element(PolynomialSpring)
+register_element(ClearanceSpring)
+register_element(DryFriction)
+register_element(NonlinearDamper)
 
 __all__ = [
     "AbstractElement",
+    "ClearanceSpring",
     "ConnectionElement",
     "CubicSpring",
+    "DryFriction",
     "ELEMENT_TYPES",
     "ElementSpecError",
+    "NonlinearDamper",
+    "PolynomialSpring",
     "register_element",
 ]

@@ -11,6 +11,10 @@ Example::
     type = "cubic_spring"
     dofs = ["1:1"]                       # one label: to ground; two labels: relative
     k3 = 0.5
+    [damping]                            # optional; omitted means undamped
+    rayleigh = [0.0, 1e-4]               # C = alpha M + beta K, or instead:
+    # modal = 0.01                       # ratio for every mode, or [0.01, 0.02] per mode
+                                         # (ascending frequency; the last one repeats)
 """
 from __future__ import annotations
 
@@ -19,12 +23,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import scipy.linalg
 
 from ..elements import ELEMENT_TYPES, AbstractElement, ElementSpecError
 from ..model import ModelError, StructuralModel
 from .matrices import MatrixReadError, read_matrix
 
 _MODEL_KEYS = {"name", "mass", "stiffness", "dofs"}
+_DAMPING_KEYS = {"rayleigh", "modal"}
 
 
 class ModelFileError(ValueError):
@@ -62,8 +68,11 @@ def load_model(path: str | Path) -> StructuralModel:
     labels = _labels(path, table, mass.shape[0])
     elements = _elements(path, document.get("nonlinearity", []), labels)
     name = str(table.get("name", path.stem))
+    damping = _damping(path, document.get("damping"), mass, stiffness)
     try:
-        return StructuralModel(mass, stiffness, elements, dof_labels=labels, name=name)
+        return StructuralModel(
+            mass, stiffness, elements, dof_labels=labels, name=name, damping=damping
+        )
     except ModelError as err:
         key = next((k for k in ("stiffness", "mass", "dofs") if str(err).startswith(k)), "model")
         raise ModelFileError(path, f"[model].{key}", str(err)) from None
@@ -122,3 +131,54 @@ def _elements(path: Path, tables: Any, labels: list[str]) -> list[AbstractElemen
         except ElementSpecError as err:
             raise ModelFileError(path, where, str(err)) from None
     return elements
+
+
+def _numbers(value: Any) -> list[float] | None:
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return [float(value)]
+    if isinstance(value, list) and value and all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
+    ):
+        return [float(v) for v in value]
+    return None
+
+
+def _damping(
+    path: Path, table: Any, mass: np.ndarray, stiffness: np.ndarray
+) -> np.ndarray | None:
+    """The ``[damping]`` table as a matrix ``C`` [N s/m], or ``None`` when absent."""
+    if table is None:
+        return None
+    if not isinstance(table, dict):
+        raise ModelFileError(path, "[damping]", "must be a table with 'rayleigh' or 'modal'")
+    unknown = sorted(set(table) - _DAMPING_KEYS)
+    if unknown:
+        raise ModelFileError(path, f"[damping].{unknown[0]}", f"unknown key; allowed: {sorted(_DAMPING_KEYS)}")
+    if len(table) != 1:
+        raise ModelFileError(path, "[damping]", "give exactly one of 'rayleigh' or 'modal'")
+    if "rayleigh" in table:
+        coefficients = _numbers(table["rayleigh"])
+        if coefficients is None or len(coefficients) != 2 or not all(
+            np.isfinite(c) and c >= 0 for c in coefficients
+        ):
+            raise ModelFileError(
+                path, "[damping].rayleigh", f"must be [alpha, beta], two numbers >= 0, got {table['rayleigh']!r}"
+            )
+        alpha, beta = coefficients
+        return alpha * mass + beta * stiffness
+    ratios = _numbers(table["modal"])
+    if ratios is None or not all(np.isfinite(r) and r >= 0 for r in ratios):
+        raise ModelFileError(
+            path, "[damping].modal", f"must be a ratio >= 0 or a list of them, got {table['modal']!r}"
+        )
+    try:
+        eigenvalues, shapes = scipy.linalg.eigh(stiffness, mass)
+    except (np.linalg.LinAlgError, ValueError) as err:
+        raise ModelFileError(path, "[damping].modal", f"cannot compute the modes of (K, M): {err}") from None
+    n = mass.shape[0]
+    zeta = np.array(ratios[:n] + [ratios[-1]] * max(0, n - len(ratios)))
+    omega = np.sqrt(np.clip(eigenvalues, 0.0, None))
+    # Mass-normalised shapes: Phi' C Phi = diag(2 zeta w)  <=>  C = M Phi diag(2 zeta w) Phi' M.
+    left = mass @ shapes
+    damping = (left * (2.0 * zeta * omega)) @ left.T
+    return 0.5 * (damping + damping.T)
