@@ -1,8 +1,12 @@
 """Branch storage written point by point: ``branch.csv`` (one row per NNM) and ``branch.npz``.
 
-Every accepted point is appended to the CSV and flushed to disk before the next step starts, and
-the npz is replaced atomically, so a run killed at any moment leaves valid files holding every
-converged point. ``read_branch`` loads them back (also used to resume).
+Every accepted point is appended to the CSV and flushed to disk, then the npz is replaced
+atomically, before the next step starts. A run killed at any moment therefore leaves valid files:
+the CSV holds every converged point (a kill can at most leave its last line half-written) and the
+npz every point but possibly the last CSV row. ``read_branch`` loads the points both hold;
+``truncate_csv`` cuts the CSV to exactly those before a branch is continued, and ``resume_state``
+rebuilds the continuation state of the last of them. The continuation being deterministic, a row
+cut there is recomputed bit for bit, so a resumed branch neither loses nor repeats a point.
 """
 from __future__ import annotations
 
@@ -15,8 +19,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
-from .continuation import BranchPoint
+from .continuation import BranchPoint, ContinuationState, StepSizeConfig
+from .continuation.step_size import next_step_size
+from .newton import UnknownScaling
 
 CSV_COLUMNS = (
     "point",
@@ -65,7 +72,8 @@ class BranchWriter:
     scaling : (2n + 1,) scale of the unknowns, stored for resuming
     meta : JSON-serialisable description stored in ``DIR/run.json``
     extra_columns : names of additional per-point CSV columns (e.g. stability), in order
-    append : continue an existing branch instead of starting a new one
+    append : continue an existing branch instead of starting a new one; its points (after
+        :func:`truncate_csv`) are then in ``stored``
     """
 
     def __init__(
@@ -84,10 +92,13 @@ class BranchWriter:
         self.meta = dict(meta)
         self._arrays: dict[str, list[np.ndarray]] = {k: [] for k in ("z0", "period", "energy", "freq_hz", "arclength", "tangent")}
         csv_path = self.directory / "branch.csv"
+        self.stored: Branch | None = None
         if append:
-            existing = read_branch(self.directory)
+            self.stored = truncate_csv(self.directory)
+            # The stored header decides the columns, so old and new rows always line up.
+            self.columns = tuple(_complete_rows(csv_path)[0]) or self.columns
             for key in self._arrays:
-                self._arrays[key] = list(getattr(existing, key))
+                self._arrays[key] = list(getattr(self.stored, key))
             self._csv = csv_path.open("a", newline="")
             self._writer = csv.writer(self._csv)
         else:
@@ -158,19 +169,30 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
     os.replace(temporary, path)
 
 
+def _complete_rows(csv_path: Path) -> tuple[list[str], list[list[str]]]:
+    """Header and the complete rows of a branch CSV (a last line without its newline is dropped)."""
+    with csv_path.open(newline="") as handle:
+        text = handle.read()
+    if text and not text.endswith("\n"):
+        text = text[: text.rfind("\n") + 1]
+    rows = list(csv.reader(text.splitlines(keepends=True)))
+    if not rows:
+        return [], []
+    header = rows[0]
+    return header, [r for r in rows[1:] if len(r) == len(header)]
+
+
 def read_branch(directory: str | Path) -> Branch:
     """Load ``branch.csv``, ``branch.npz`` and ``run.json`` from ``directory``.
 
-    The CSV is the source of truth for the number of points: if a run was killed between writing
-    the CSV row and the npz, the arrays are cut to the rows both files hold.
+    A half-written last CSV line is ignored; if a run was killed between writing the CSV row and
+    the npz, the table is cut to the rows both files hold.
     """
     directory = Path(directory)
     csv_path = directory / "branch.csv"
     if not csv_path.is_file():
         raise FileNotFoundError(f"{csv_path}: no branch.csv in this folder")
-    with csv_path.open(newline="") as handle:
-        rows = list(csv.reader(handle))
-    header, body = rows[0], [r for r in rows[1:] if len(r) == len(rows[0])]
+    header, body = _complete_rows(csv_path)
     table = {}
     for i, name in enumerate(header):
         values = [r[i] for r in body]
@@ -206,3 +228,66 @@ def read_branch(directory: str | Path) -> Branch:
         table=table,
         meta=meta,
     )
+
+
+def truncate_csv(directory: str | Path) -> Branch:
+    """Rewrite ``branch.csv`` to exactly the points :func:`read_branch` accepts, and return them.
+
+    Removes what a killed run may have left: a half-written last line, or a last row whose npz
+    entry was not written yet. Appending after this never duplicates a point.
+    """
+    directory = Path(directory)
+    branch = read_branch(directory)
+    csv_path = directory / "branch.csv"
+    header, body = _complete_rows(csv_path)
+    temporary = csv_path.with_name(csv_path.name + ".tmp")
+    with temporary.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(header)
+        writer.writerows(body[: len(branch)])
+        handle.flush()
+        os.fsync(handle.fileno())
+    os.replace(temporary, csv_path)
+    return branch
+
+
+def stored_point(branch: Branch, index: int, *, monodromy: torch.Tensor) -> BranchPoint:
+    """Point ``index`` of a stored branch as a :class:`BranchPoint`.
+
+    The monodromy ``(2n, 2n)`` is not stored per point (it would dominate the files of large
+    models); the caller recomputes it from ``z0`` and ``period``. The residual comes from the
+    CSV (6 significant digits); every quantity the continuation uses is stored exactly.
+    """
+    table = branch.table
+    return BranchPoint(
+        index=int(table["point"][index]),
+        z0=torch.as_tensor(branch.z0[index], dtype=torch.float64),
+        period=float(branch.period[index]),
+        energy=float(branch.energy[index]),
+        freq_hz=float(branch.freq_hz[index]),
+        harmonic=int(table["harmonic"][index]),
+        residual=float(table["residual"][index]),
+        newton_iters=int(table["newton_iters"][index]),
+        step_size=float(table["step_size"][index]),
+        arclength=float(branch.arclength[index]),
+        tangent=torch.as_tensor(branch.tangent[index], dtype=torch.float64),
+        monodromy=monodromy,
+        n_rhs_evals=int(table["rhs_evals"][index]),
+        rejected_steps=int(table["rejected_steps"][index]),
+    )
+
+
+def resume_state(branch: Branch, step: StepSizeConfig, *, monodromy: torch.Tensor) -> ContinuationState:
+    """Continuation state after the last stored point, as the uninterrupted run would hold it.
+
+    The next step size follows the same rule as the controller: ``step.ds`` after the first
+    point, else :func:`~torchnnm.continuation.step_size.next_step_size` of the last accepted step.
+    ``monodromy`` ``(2n, 2n)`` belongs to the last point (see :func:`stored_point`).
+    """
+    if len(branch) == 0:
+        raise ValueError("cannot resume a branch without stored points")
+    point = stored_point(branch, len(branch) - 1, monodromy=monodromy)
+    ds = step.ds if point.index == 0 else next_step_size(point.step_size, point.newton_iters, step)
+    size = branch.z0.shape[1]
+    scaling = torch.as_tensor(branch.scaling, dtype=torch.float64)
+    return ContinuationState(point, ds, UnknownScaling(scaling[:size], float(scaling[size])))

@@ -1,20 +1,37 @@
-"""Command line: ``torchnnm backbone MODEL.toml --mode K --energy-max E --out DIR``."""
+"""Command line.
+
+``torchnnm backbone MODEL.toml --mode K --energy-max E --out DIR [--resume] [--logdir LOGDIR]``
+    one NNM branch, stored point by point in DIR (``--resume`` continues DIR).
+``torchnnm run EXPERIMENT.toml [--resume] [--set TABLE.KEY=VALUE ...] [--scheduler ADDRESS]``
+    every branch of an experiment config, in parallel (see :mod:`torchnnm.batch`).
+``torchnnm compare RUN_A RUN_B [--plot FILE.png]``
+    overlay the FEPs of two runs and print the frequency differences at matching energies.
+``torchnnm examples``
+    list the built-in example models.
+"""
 from __future__ import annotations
 
 import argparse
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import torch
 
+from .batch import BranchOutcome, run_experiment
+from .branch import read_branch
+from .compare import compare_runs
 from .continuation import BranchPoint, ContinuationConfig, StepSizeConfig, StopConfig
+from .events import DetectionConfig
 from .examples import example_path, list_examples
+from .experiment import load_experiment
 from .integrators import make_integrator
 from .io import ModelFileError, load_model
 from .newton import NewtonConfig
 from .nnm import compute_branch
+from .progress import ProgressBoard
+from .tensorboard_log import BranchLogger
 
 
 def _positive(text: str) -> float:
@@ -57,6 +74,32 @@ def _build_parser() -> argparse.ArgumentParser:
                           help="integrator tolerance relative to the orbit size")
     backbone.add_argument("--threads", type=int, default=1, help="torch threads (1 is steadiest here)")
     backbone.add_argument("--quiet", action="store_true", help="no per-point progress lines")
+    backbone.add_argument("--follow-tongues", action="store_true",
+                          help="follow the branch bifurcating at every located branch point (k:1 tongues) "
+                               "and store it in OUT/tongue_K/")
+    backbone.add_argument("--tongue-points", type=int, default=60,
+                          help="points per followed tongue (with --follow-tongues)")
+    backbone.add_argument("--no-detection", action="store_true",
+                          help="skip Floquet stability and bifurcation detection")
+    backbone.add_argument("--resume", action="store_true",
+                          help="continue the branch stored in --out from its last point")
+    backbone.add_argument("--logdir", type=Path, default=None,
+                          help="write TensorBoard events to LOGDIR/<model>_mode<K>/")
+
+    run = commands.add_parser("run", help="run an experiment config: every mode x sweep value, in parallel")
+    run.add_argument("experiment", type=Path, help="experiment TOML file (see torchnnm.experiment)")
+    run.add_argument("--resume", action="store_true",
+                     help="continue the run in output.dir: finished branches are kept, the others resume")
+    run.add_argument("--set", dest="overrides", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                     help="override a config key, e.g. --set continuation.ds_max=0.1 (repeatable)")
+    run.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                     help="address of a running Dask scheduler (default: a local cluster of batch.workers)")
+
+    compare = commands.add_parser("compare", help="overlay the FEPs of two runs, print frequency differences")
+    compare.add_argument("run_a", type=Path, help="run folder (index.csv) or branch folder (branch.csv)")
+    compare.add_argument("run_b", type=Path, help="run folder or branch folder")
+    compare.add_argument("--plot", type=Path, default=Path("compare_fep.png"), help="overlay plot (PNG)")
+    compare.add_argument("--energies", type=int, default=8, help="matching energies per branch")
 
     commands.add_parser("examples", help="list the built-in example models")
     return parser
@@ -87,17 +130,80 @@ def _run_backbone(args: argparse.Namespace) -> int:
         stop=StopConfig(energy_max=args.energy_max, energy_min=args.energy_min,
                         freq_min_hz=args.freq_min, freq_max_hz=args.freq_max, max_points=args.max_points),
         max_turn_deg=args.max_turn,
+        detection=DetectionConfig(enabled=not args.no_detection),
     )
+    if args.tongue_points < 1:
+        raise ValueError(f"--tongue-points must be >= 1, got {args.tongue_points}")
     options = {"method": args.method, "rtol": args.rtol, "atol": args.rtol} if args.integrator == "torchdiffeq" else {}
     integrator = make_integrator(args.integrator, **options)
     print(f"torchnnm backbone: model '{model.name}' ({model.n_dofs} DOFs), mode {args.mode}, "
           f"energy up to {args.energy_max:g} J -> {args.out}", flush=True)
-    result = compute_branch(model, mode=args.mode, config=config, integrator=integrator,
-                            phase=args.phase, energy_start=args.energy_start, out=args.out,
-                            on_point=None if args.quiet else _progress)
+    name = f"{model.name}_mode{args.mode}"
+    hooks: list[Callable[[BranchPoint], None]] = []
+    board = ProgressBoard([name], config.stop)
+    if not args.quiet:
+        hooks.append(board.point_callback(name) if board.enabled else _progress)
+    logger = None
+    if args.logdir is not None:
+        stored = read_branch(args.out) if args.resume and (args.out / "branch.csv").is_file() else None
+        if stored is not None and len(stored):
+            logger = BranchLogger.resume(args.logdir / name, stored, label=name)
+        else:
+            logger = BranchLogger(args.logdir / name, label=name)
+        hooks.append(logger)
+
+    def each_point(point: BranchPoint) -> None:
+        for hook in hooks:
+            hook(point)
+
+    stop_reason = "interrupted"
+    try:
+        result = compute_branch(model, mode=args.mode, config=config, integrator=integrator,
+                                phase=args.phase, energy_start=args.energy_start, out=args.out,
+                                on_point=each_point if hooks else None, resume=args.resume,
+                                follow_tongues=args.tongue_points if args.follow_tongues else 0)
+        stop_reason = result.stop_reason
+    finally:
+        board.close()
+        if logger is not None:
+            logger.close(stop_reason)
     print(result.summary())
     print(f"wrote {args.out / 'branch.csv'}, {args.out / 'branch.npz'}, {args.out / 'fep.png'}")
-    return 0 if result.points else 1
+    return 0 if result.points or result.n_resumed else 1
+
+
+def _run_experiment(args: argparse.Namespace) -> int:
+    experiment = load_experiment(args.experiment, args.overrides)
+    torch.set_num_threads(experiment.batch.threads)
+    specs = experiment.branches()
+    where = args.scheduler or experiment.batch.scheduler or (
+        f"{experiment.batch.workers} local Dask workers" if experiment.batch.workers else "this process")
+    print(f"torchnnm run: {experiment.name}: {len(specs)} branches on {where} -> {experiment.output.dir}",
+          flush=True)
+    board = ProgressBoard([spec.name for spec in specs], experiment.continuation.stop)
+
+    def report(outcome: BranchOutcome) -> None:
+        if not board.enabled:
+            state = "FAILED" if outcome.error else f"{outcome.n_new_points} new points"
+            print(f"  {outcome.name}: {state}; {outcome.stop_reason} ({outcome.seconds:.1f} s)", flush=True)
+
+    result = run_experiment(experiment, resume=args.resume, scheduler=args.scheduler, report=report,
+                            progress=board)
+    for outcome in result.failed:
+        print(f"torchnnm: branch {outcome.name} failed:\n{outcome.error}", file=sys.stderr)
+    print(f"wrote {result.run_dir / 'index.csv'}, {result.run_dir / 'fep.png'}, "
+          f"{result.run_dir / 'experiment.json'}")
+    return 1 if result.failed else 0
+
+
+def _run_compare(args: argparse.Namespace) -> int:
+    if args.energies < 1:
+        raise ValueError(f"--energies must be >= 1, got {args.energies}")
+    result = compare_runs(args.run_a, args.run_b, n_energies=args.energies, plot=args.plot)
+    print(f"A = {args.run_a}\nB = {args.run_b}")
+    print(result.table())
+    print(f"wrote {args.plot}")
+    return 0 if result.differences else 1
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -108,8 +214,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             for name in list_examples():
                 print(f"{name}\t{example_path(name)}")
             return 0
+        if args.command == "run":
+            return _run_experiment(args)
+        if args.command == "compare":
+            return _run_compare(args)
         return _run_backbone(args)
-    except (ModelFileError, ValueError) as err:
+    except (ModelFileError, ValueError, FileNotFoundError) as err:
         print(f"torchnnm: error: {err}", file=sys.stderr)
         return 2
 

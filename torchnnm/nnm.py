@@ -3,32 +3,44 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
+import torch
 
-from .branch import BranchWriter, read_branch
+from .branch import BranchWriter, read_branch, resume_state
 from .continuation import (
     BranchPoint,
     Continuation,
     ContinuationConfig,
+    ContinuationState,
     StartGuess,
     linear_mode_start,
 )
+from .continuation.controller import harmonic_fractions
+from .floquet import floquet_analysis
 from .flow import Flow
 from .integrators import AbstractIntegrator, TorchdiffeqIntegrator
+from .integrators.base import state_scale
 from .model import StructuralModel
-from .plotting import FepCurve, plot_fep
+from .newton import UnknownScaling
+from .events import read_events_csv, write_events_csv
+from .plotting import CloseUp, FepCurve, FepMarker, plot_fep
 from .shooting import AbstractPhaseCondition, OrthogonalPhase, ShootingProblem, VelocityPhase
+from .tongues import SwitchedBranch, follow_branch_points
 
 PhaseName = Literal["velocity", "orthogonal"]
 
 
 @dataclass(frozen=True)
 class BranchResult:
-    """A computed branch: its points in order, why it stopped, and the cost."""
+    """A computed branch: its points in order, why it stopped, and the cost.
+
+    After a resume, ``points`` holds the newly computed points and ``n_resumed`` the number of
+    points that were already stored (read them with :func:`~torchnnm.branch.read_branch`).
+    """
 
     points: list[BranchPoint]
     stop_reason: str
@@ -36,6 +48,8 @@ class BranchResult:
     seconds: float
     n_rhs_evals: int = 0
     out: Path | None = field(default=None)
+    n_resumed: int = 0
+    tongues: list[SwitchedBranch] = field(default_factory=list)
 
     @property
     def energy(self) -> np.ndarray:
@@ -51,16 +65,24 @@ class BranchResult:
 
     def summary(self) -> str:
         """Human-readable multi-line summary of the branch."""
+        resumed = f" after {self.n_resumed} stored points" if self.n_resumed else ""
         if not self.points:
+            if self.n_resumed:
+                return f"mode {self.start.mode}: no new point{resumed}; stopped: {self.stop_reason}"
             return f"no point converged: {self.stop_reason}"
         first, last = self.points[0], self.points[-1]
         iters = np.mean([p.newton_iters for p in self.points[1:]] or [first.newton_iters])
+        new = " new" if self.n_resumed else ""
         return "\n".join([
-            f"mode {self.start.mode}: {len(self.points)} points in {self.seconds:.1f} s "
+            f"mode {self.start.mode}: {len(self.points)}{new} points{resumed} in {self.seconds:.1f} s "
             f"({self.n_rhs_evals} vector-field evaluations, {iters:.2f} Newton iterations/point)",
             f"  energy  {first.energy:.4g} J -> {last.energy:.4g} J (max {self.energy.max():.4g} J)",
             f"  freq    {first.freq_hz:.6g} Hz -> {last.freq_hz:.6g} Hz",
             f"  stopped: {self.stop_reason}",
+            *[f"  event {e.type:4s} ({e.status}) at energy {e.energy:.6g} J, {e.freq_hz:.6g} Hz: {e.detail}"
+              for p in self.points for e in p.events],
+            *[f"  switched branch {t.number} at {t.event.energy:.6g} J: {len(t.points)} points, "
+              f"stopped: {t.stop_reason}" for t in self.tongues],
         ])
 
 
@@ -75,6 +97,49 @@ def make_phase(
     raise ValueError(f"phase must be 'velocity' or 'orthogonal', got {name!r}")
 
 
+#: Per-point CSV columns after the core ones; ``nan`` where Floquet analysis is disabled.
+#: ``event`` lists the types of the events located since the previous point (space-separated).
+STABILITY_COLUMNS = ("stable", "event", "max_abs_multiplier", "trivial_drift", "n_events")
+
+
+def stability_columns(point: BranchPoint) -> dict[str, object]:
+    """Values of :data:`STABILITY_COLUMNS` for one point (``n_events``: events since the last)."""
+    floquet = point.floquet
+    events = " ".join(event.type for event in point.events)
+    if floquet is None:
+        return {"stable": "nan", "event": events, "max_abs_multiplier": "nan",
+                "trivial_drift": "nan", "n_events": len(point.events)}
+    return {"stable": int(floquet.stable), "event": events,
+            "max_abs_multiplier": repr(floquet.max_modulus),
+            "trivial_drift": f"{floquet.trivial_drift:.6e}", "n_events": len(point.events)}
+
+
+def _with_floquet(state: ContinuationState, model: StructuralModel,
+                  config: ContinuationConfig) -> ContinuationState:
+    """Give the resumed point the Floquet result the uninterrupted run had (events compare it)."""
+    if not config.detection.enabled:
+        return state
+    point = state.point
+    floquet = floquet_analysis(model, point.z0, point.monodromy,
+                               point.tangent[:-1] * state.scaling.state, config.floquet)
+    return replace(state, point=replace(point, floquet=floquet))
+
+
+def _branch_meta(model: StructuralModel, mode: int, phase: str, integrator: AbstractIntegrator) -> dict:
+    return {"model": model.name, "mode": mode, "phase": phase, "n_dofs": model.n_dofs,
+            "dof_labels": list(model.dof_labels), "integrator": repr(integrator),
+            "stop_reason": None, "complete": False}
+
+
+def _check_resumable(out: Path, stored_meta: dict, meta: dict) -> None:
+    for key in ("model", "mode", "phase", "n_dofs"):
+        if key in stored_meta and stored_meta[key] != meta[key]:
+            raise ValueError(
+                f"{out}: cannot resume: the folder holds a branch with {key}={stored_meta[key]!r}, "
+                f"this run asks for {key}={meta[key]!r}; use another output folder"
+            )
+
+
 def compute_branch(
     model: StructuralModel,
     *,
@@ -85,46 +150,144 @@ def compute_branch(
     energy_start: float | None = None,
     out: str | Path | None = None,
     on_point: Callable[[BranchPoint], None] | None = None,
+    resume: bool = False,
+    follow_tongues: int = 0,
 ) -> BranchResult:
     """Continue the NNM branch of linear mode ``mode`` (1-based) until a stop criterion.
 
     With ``out`` the branch is written point by point to ``out/branch.csv`` and ``branch.npz``
     and the frequency-energy plot to ``out/fep.png`` at the end. ``on_point`` is called with each
     accepted point (progress display, logging).
+
+    With ``resume=True`` and an ``out`` folder that already holds points, the branch continues
+    from its last stored point with the state the uninterrupted run would have had (see
+    :func:`~torchnnm.branch.resume_state`): the stored points are kept, none is recomputed or
+    repeated, and the continuation is deterministic, so the result equals an uninterrupted run.
+    ``BranchResult.points`` then holds the new points only and ``n_resumed`` the stored ones.
+    Without stored points it starts afresh.
+
+    Located events go to ``out/events.csv`` as they are found. With ``follow_tongues = N > 0``
+    the branch bifurcating at every branch point located in this run is followed for up to ``N``
+    points afterwards and stored in ``out/tongue_K/`` (K = 1, 2, ...), drawn in its own colour.
     """
     integrator = integrator if integrator is not None else TorchdiffeqIntegrator()
     start = linear_mode_start(model, mode, energy=energy_start)
     problem = ShootingProblem(Flow(model, integrator), make_phase(phase, start, model))
-    continuation = Continuation(problem, start.z0, start.period, config)
-    writer = None
+    meta = _branch_meta(model, mode, phase, integrator)
+    writer, state, n_resumed = None, None, 0
     if out is not None:
-        scaling_meta = {"model": model.name, "mode": mode, "phase": phase,
-                        "n_dofs": model.n_dofs, "dof_labels": list(model.dof_labels),
-                        "integrator": repr(integrator), "stop_reason": None}
-        from .integrators.base import state_scale
-        from .newton import UnknownScaling
-
-        scaling = UnknownScaling(state_scale(model, start.z0, start.period), start.period).vector
-        writer = BranchWriter(out, scaling=scaling.numpy(), meta=scaling_meta)
+        out = Path(out)
+        if resume and (out / "branch.csv").is_file() and len(read_branch(out)) > 0:
+            _check_resumable(out, read_branch(out).meta, meta)
+            writer = BranchWriter(out, scaling=read_branch(out).scaling, meta=meta, append=True,
+                                  extra_columns=STABILITY_COLUMNS)
+            stored = writer.stored
+            last = len(stored) - 1
+            monodromy = problem.flow.evaluate(
+                torch.as_tensor(stored.z0[last]), float(stored.period[last]),
+                fractions=harmonic_fractions(config.max_harmonic)).monodromy
+            state = _with_floquet(resume_state(stored, config.step, monodromy=monodromy), model, config)
+            n_resumed = len(stored)
+        else:
+            scaling = UnknownScaling(state_scale(model, start.z0, start.period), start.period).vector
+            writer = BranchWriter(out, scaling=scaling.numpy(), meta=meta,
+                                  extra_columns=STABILITY_COLUMNS)
+            write_events_csv([], out / "events.csv")
+    continuation = Continuation(problem, start.z0, start.period, config, resume=state)
     points: list[BranchPoint] = []
     began = time.perf_counter()
     try:
         for point in continuation:
             points.append(point)
             if writer is not None:
-                writer.append(point)
+                writer.append(point, stability_columns(point))
+                if point.events:
+                    write_events_csv(point.events, out / "events.csv", append=True)
             if on_point is not None:
                 on_point(point)
     finally:
         stop_reason = continuation.stop_reason or "interrupted"
         if writer is not None:
-            writer.write_meta(stop_reason=stop_reason)
+            writer.write_meta(stop_reason=stop_reason, complete=continuation.stop_reason is not None)
             writer.close()
+    tongues = []
+    if follow_tongues and continuation.stop_reason is not None:
+        events = [event for point in points for event in point.events]
+        tongues = list(_follow_tongues(continuation, events, config, follow_tongues, out, meta))
     seconds = time.perf_counter() - began
     result = BranchResult(points, stop_reason, start, seconds,
-                          sum(p.n_rhs_evals for p in points), Path(out) if out else None)
-    if out is not None and points:
-        stored = read_branch(out)
-        plot_fep([FepCurve(f"mode {mode}", stored.energy, 1.0 / stored.period)],
-                 Path(out) / "fep.png", title=f"{model.name}: NNM of mode {mode}")
+                          sum(p.n_rhs_evals for p in points), out, n_resumed, tongues)
+    if out is not None and (points or n_resumed):
+        plot_branch_folder(out, title=f"{model.name}: NNM of mode {mode}")
     return result
+
+
+def _follow_tongues(
+    parent: Continuation,
+    events: list,
+    config: ContinuationConfig,
+    max_points: int,
+    out: Path | None,
+    meta: dict,
+) -> list[SwitchedBranch]:
+    """Follow the branches switched onto at located branch points, storing each in ``out/tongue_K``."""
+    writers: dict[int, BranchWriter] = {}
+    scaling = parent.scaling.vector.numpy() if parent.scaling is not None else None
+
+    def store(number: int, point: BranchPoint) -> None:
+        if out is None:
+            return
+        if number not in writers:
+            folder = out / f"tongue_{number}"
+            writers[number] = BranchWriter(folder, scaling=scaling, extra_columns=STABILITY_COLUMNS,
+                                           meta={**meta, "switched_from": str(out), "tongue": number})
+            write_events_csv([], folder / "events.csv")
+        writers[number].append(point, stability_columns(point))
+        if point.events:
+            write_events_csv(point.events, out / f"tongue_{number}" / "events.csv", append=True)
+
+    tongues = []
+    try:
+        for tongue in follow_branch_points(parent, events, config, max_points=max_points, on_point=store):
+            tongues.append(tongue)
+            if tongue.number in writers:
+                writers[tongue.number].write_meta(stop_reason=tongue.stop_reason, complete=True,
+                                                  branch_point_energy=tongue.event.energy)
+    finally:
+        for writer in writers.values():
+            writer.close()
+    return tongues
+
+
+def plot_branch_folder(out: str | Path, *, title: str = "") -> Path:
+    """Draw ``out/fep.png`` from the stored branch, its events and any ``tongue_K`` folders.
+
+    Stable segments solid, unstable dashed, events marked; tongues in their own colours with a
+    close-up panel around them.
+    """
+    out = Path(out)
+    curves, markers = [], []
+    folders = [out] + sorted(out.glob("tongue_*"), key=lambda p: int(p.name.split("_")[1]))
+    for folder in folders:
+        if not (folder / "branch.csv").is_file():
+            continue
+        stored = read_branch(folder)
+        if not len(stored):
+            continue
+        stable = stored.table.get("stable")
+        stable = None if stable is None or np.isnan(stable.astype(float)).any() else stable.astype(bool)
+        tongue = folder != out
+        curves.append(FepCurve(folder.name if tongue else "branch", stored.energy,
+                               1.0 / stored.period, stable, tongue=tongue))
+        markers += [FepMarker(row["type"], float(row["energy"]), float(row["freq_hz"]))
+                    for row in read_events_csv(folder / "events.csv")]
+    close_up = None
+    tongue_curves = [c for c in curves if c.tongue]
+    if tongue_curves:
+        energy = np.concatenate([c.energy for c in tongue_curves])
+        freq = np.concatenate([c.freq_hz for c in tongue_curves])
+        margin = max(float(freq.max() - freq.min()), 1e-3 * float(freq.mean()))
+        close_up = CloseUp((float(energy.min()) / 1.5, float(energy.max()) * 1.5),
+                           (float(freq.min()) - 0.2 * margin, float(freq.max()) + 0.2 * margin),
+                           "switched branches (close-up)")
+    return plot_fep(curves, out / "fep.png", title=title, markers=markers, close_up=close_up)

@@ -1,0 +1,118 @@
+"""Checkpoint and resume: a run killed with SIGKILL mid-branch, resumed, equals an uninterrupted run."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from torchnnm.batch import read_index
+from torchnnm.branch import CSV_COLUMNS, read_branch, truncate_csv
+from torchnnm.cli import main
+from torchnnm.nnm import STABILITY_COLUMNS
+
+BACKBONE = ["backbone", "twodof", "--mode", "1", "--energy-max", "1", "--max-points", "7",
+            "--rtol", "1e-8", "--ds", "0.2", "--ds-max", "0.5", "--quiet"]
+EXPERIMENT = """\
+[experiment]
+model = "twodof"
+modes = [1, 2]
+[continuation]
+ds = 0.2
+ds_max = 0.5
+[stop]
+max_points = 4
+[integrator]
+rtol = 1e-8
+atol = 1e-8
+[output]
+dir = "{out}"
+fep_every = 2
+[batch]
+workers = 0
+"""
+
+
+def _environment() -> dict[str, str]:
+    return {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "CI": "true"}
+
+
+def _rows(path: Path) -> int:
+    return max(0, len(path.read_text().splitlines()) - 1) if path.is_file() else 0
+
+
+def _kill_after(command: list[str], csv_path: Path, rows: int, cwd: Path) -> None:
+    """Start ``torchnnm COMMAND``, SIGKILL it once ``csv_path`` holds ``rows`` points."""
+    process = subprocess.Popen([sys.executable, "-m", "torchnnm.cli", *command], cwd=cwd, env=_environment(),
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while _rows(csv_path) < rows:
+            assert process.poll() is None, "the run ended before it could be killed"
+            assert time.monotonic() < deadline, f"no {rows} points within 120 s"
+            time.sleep(0.05)
+        time.sleep(0.15)  # land inside the next step, or inside a write
+        process.send_signal(signal.SIGKILL)
+        process.wait(timeout=30)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == -signal.SIGKILL
+
+
+def _assert_same_branch(resumed: Path, reference: Path) -> None:
+    a, b = read_branch(resumed), read_branch(reference)
+    assert len(a) == len(b)
+    np.testing.assert_array_equal(a.table["point"], np.arange(len(b)))  # none lost, none repeated
+    for name in ("z0", "period", "energy", "freq_hz", "arclength", "tangent"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-12, atol=0, err_msg=name)
+    for name in CSV_COLUMNS + STABILITY_COLUMNS:
+        np.testing.assert_allclose(a.table[name], b.table[name], rtol=1e-12, atol=0, err_msg=name)
+    assert a.meta["stop_reason"] == b.meta["stop_reason"] and a.meta["complete"]
+
+
+def test_killed_backbone_resumes_to_the_uninterrupted_branch(tmp_path):
+    _kill_after([*BACKBONE, "--out", str(tmp_path / "killed")], tmp_path / "killed" / "branch.csv", 3, tmp_path)
+    survived = len(read_branch(tmp_path / "killed"))
+    assert 3 <= survived < 7
+    assert main([*BACKBONE, "--out", str(tmp_path / "killed"), "--resume"]) == 0
+    assert main([*BACKBONE, "--out", str(tmp_path / "reference")]) == 0
+    _assert_same_branch(tmp_path / "killed", tmp_path / "reference")
+
+
+def test_killed_experiment_resumes_every_branch(tmp_path):
+    killed, reference = tmp_path / "killed.toml", tmp_path / "reference.toml"
+    killed.write_text(EXPERIMENT.format(out=tmp_path / "run_killed"))
+    reference.write_text(EXPERIMENT.format(out=tmp_path / "run_reference"))
+    first = tmp_path / "run_killed" / "branches" / "mode1" / "branch.csv"
+    _kill_after(["run", str(killed)], first, 2, tmp_path)
+    assert not (tmp_path / "run_killed" / "index.csv").exists()
+    assert main(["run", str(killed)]) == 2  # refuses to overwrite without --resume
+    assert main(["run", str(killed), "--resume"]) == 0
+    assert main(["run", str(reference)]) == 0
+    for name in ("mode1", "mode2"):
+        _assert_same_branch(tmp_path / "run_killed" / "branches" / name,
+                            tmp_path / "run_reference" / "branches" / name)
+    index = read_index(tmp_path / "run_killed")
+    assert [(row["branch"], row["points"], row["complete"]) for row in index] == [
+        ("mode1", "4", "1"), ("mode2", "4", "1")]
+
+
+@pytest.mark.parametrize("damage", ["half_line", "row_without_npz"])
+def test_truncate_csv_repairs_what_a_kill_leaves(tmp_path, damage):
+    out = tmp_path / "branch"
+    assert main([*BACKBONE, "--max-points", "3", "--out", str(out)]) == 0
+    csv_path = out / "branch.csv"
+    text = csv_path.read_text()
+    last_row = text.splitlines()[-1]
+    if damage == "half_line":
+        csv_path.write_text(text + last_row[: len(last_row) // 2])
+    else:
+        csv_path.write_text(text + last_row.replace("2,", "3,", 1) + "\r\n")  # a row the npz lacks
+    assert truncate_csv(out).table["point"].tolist() == [0, 1, 2]
+    assert csv_path.read_text() == text
