@@ -231,13 +231,30 @@ def _format_multipliers(values: np.ndarray) -> str:
     return " ".join(f"{v.real:.8g}{v.imag:+.8g}j" for v in values)
 
 
-def write_events_csv(events: Sequence[Event], path: str | Path) -> None:
-    """Write ``events.csv`` with columns ``type, energy, freq_hz, arclength, status, ...``."""
-    with Path(path).open("w", newline="") as handle:
+def _event_row(event: Event) -> list[object]:
+    return [event.type, repr(event.energy), repr(event.freq_hz), repr(event.arclength),
+            event.status, event.detail, event.after_point, repr(event.period),
+            _format_multipliers(event.multipliers_before), _format_multipliers(event.multipliers_after)]
+
+
+def write_events_csv(events: Sequence[Event], path: str | Path, *, append: bool = False) -> None:
+    """Write (or append to) ``events.csv``: columns ``type, energy, freq_hz, arclength, status, ...``.
+
+    Appending to a missing or empty file writes the header first; rows are flushed at once.
+    """
+    path = Path(path)
+    header = not append or not path.is_file() or path.stat().st_size == 0
+    with path.open("a" if append else "w", newline="") as handle:
         writer = csv.writer(handle)
-        writer.writerow(EVENT_COLUMNS)
-        for event in events:
-            writer.writerow([event.type, repr(event.energy), repr(event.freq_hz), repr(event.arclength),
-                             event.status, event.detail, event.after_point, repr(event.period),
-                             _format_multipliers(event.multipliers_before),
-                             _format_multipliers(event.multipliers_after)])
+        if header:
+            writer.writerow(EVENT_COLUMNS)
+        writer.writerows(_event_row(event) for event in events)
+
+
+def read_events_csv(path: str | Path) -> list[dict[str, str]]:
+    """Rows of an ``events.csv`` as dicts keyed by :data:`EVENT_COLUMNS` (empty if absent)."""
+    path = Path(path)
+    if not path.is_file():
+        return []
+    with path.open(newline="") as handle:
+        return [row for row in csv.DictReader(handle) if row.get("type")]

@@ -1,0 +1,84 @@
+"""Stability changes of the seed's 2-DOF system (Eq. 2) against the independent scipy reference.
+
+For a 2-DOF conservative system the monodromy has eigenvalues {1, 1, mu, 1/mu}, so a non-trivial
+pair collides at +1 exactly where ``trace(Phi) = 4`` and at -1 where ``trace(Phi) = 0``; the
+reference (tests/reference.py: scipy DOP853 + least squares, no torchnnm numerics) finds the
+orbit at a given energy, and ``brentq`` on the energy finds where the trace crosses.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+import reference
+from torchnnm.continuation import Continuation, ContinuationConfig, StopConfig, linear_mode_start
+from torchnnm.examples import example_path
+from torchnnm.flow import Flow
+from torchnnm.integrators import TorchdiffeqIntegrator
+from torchnnm.io import load_model
+from torchnnm.motion import harmonic_content, sample_orbit
+from torchnnm.shooting import ShootingProblem, VelocityPhase
+
+
+def _s11p(energy_max: float):
+    model = load_model(example_path("twodof"))
+    start = linear_mode_start(model, 1)
+    flow = Flow(model, TorchdiffeqIntegrator(rtol=1e-10, atol=1e-10))
+    problem = ShootingProblem(flow, VelocityPhase(start.phase_dof, 2))
+    config = ContinuationConfig(stop=StopConfig(energy_max=energy_max, max_points=400))
+    continuation = Continuation(problem, start.z0, start.period, config)
+    return flow, list(continuation), continuation
+
+
+def _reference_crossing(event, target_trace: float) -> tuple[float, float]:
+    """Energy and frequency where the reference's trace(Phi) equals ``target_trace``."""
+    model = reference.read_model(example_path("twodof"))
+    guess = event.z0.numpy()
+
+    def trace_minus_target(energy: float) -> float:
+        orbit = reference.orbit_at_energy(model, guess, event.period, energy)
+        _, monodromy = reference.flow(model, orbit.z0, orbit.period, with_monodromy=True)
+        return float(np.trace(monodromy)) - target_trace
+
+    energy = brentq(trace_minus_target, event.energy * 0.995, event.energy * 1.005, xtol=1e-9 * event.energy)
+    orbit = reference.orbit_at_energy(model, guess, event.period, energy)
+    return energy, orbit.freq_hz
+
+
+@pytest.fixture(scope="module")
+def s11p_to_60():
+    return _s11p(60.0)
+
+
+def test_first_stability_change_of_s11p_is_a_located_branch_point(s11p_to_60):
+    _, points, _ = s11p_to_60
+    events = [e for p in points for e in p.events]
+    assert [(e.type, e.status) for e in events] == [("bp", "located")]
+    event = events[0]
+    energy, freq = _reference_crossing(event, 4.0)
+    assert abs(event.energy - energy) / energy < 1e-4
+    assert abs(event.freq_hz - freq) / freq < 1e-4
+    assert all(p.stable for p in points if p.energy < event.energy)
+    assert not any(p.stable for p in points if p.energy > event.energy * 1.01)
+
+
+@pytest.mark.slow
+def test_s11p_to_1e4_events_turning_point_and_3to1_tongue():
+    flow, points, continuation = _s11p(1e4)
+    energies = np.array([p.energy for p in points])
+    assert energies.max() >= 1e4 or "max_points" in continuation.stop_reason
+    events = [e for p in points for e in p.events]
+    assert any(e.type == "fold" and e.detail == "energy fold" for e in events), events
+    for event in (e for e in events if e.type in ("bp", "pd")):
+        assert event.status == "located"
+        energy, freq = _reference_crossing(event, 4.0 if event.type == "bp" else 0.0)
+        assert abs(event.energy - energy) / energy < 1e-4
+        assert abs(event.freq_hz - freq) / freq < 1e-4
+    # Along the tongue the third harmonic of x1 grows from nothing to dominant.
+    ratios = []
+    for point in points:
+        content = harmonic_content(sample_orbit(flow, point.z0, point.period, n_samples=64), n_harmonics=5)
+        ratios.append(content.amplitudes[0, 3] / content.amplitudes[0, 1])
+    assert ratios[0] < 1e-3
+    assert max(ratios) > 1.0
