@@ -64,8 +64,9 @@ class QuinticSpring(ConnectionElement):
         raise NotImplementedError
 
 
-def _run(model: StructuralModel, mode: int, energy_max: float, *, max_points: int = 60, freq_min: float = 0.0):
-    guess = linear_mode_start(model, mode)
+def _run(model: StructuralModel, mode: int, energy_max: float, *, max_points: int = 60,
+         freq_min: float = 0.0, energy_start: float | None = None):
+    guess = linear_mode_start(model, mode, energy=energy_start)
     problem = ShootingProblem(Flow(model, TorchdiffeqIntegrator(rtol=1e-10, atol=1e-10)),
                               VelocityPhase(guess.phase_dof, model.n_dofs))
     config = ContinuationConfig(stop=StopConfig(energy_max=energy_max, max_points=max_points,
@@ -82,7 +83,7 @@ def period_doubling_branch():
     model = StructuralModel(torch.eye(2, dtype=torch.float64),
                             torch.diag(torch.tensor([1.0, w0**2], dtype=torch.float64)),
                             [CubicSpring(2, [0], 1.0), QuadraticCoupling(2, 0, 1, c)])
-    return (w0, c), _run(model, 2, energy_max=6.0)
+    return (w0, c), _run(model, 2, energy_max=6.0, energy_start=0.1)
 
 
 def test_period_doubling_enter_and_exit_located_against_hill_equation(period_doubling_branch):
@@ -106,7 +107,7 @@ def test_branch_point_of_linearly_coupled_duffing_pair_against_hill_equation():
     stiffness = torch.tensor([[0.8, 0.2], [0.2, 0.8]], dtype=torch.float64)
     model = StructuralModel(torch.eye(2, dtype=torch.float64), stiffness,
                             [CubicSpring(2, [0], 1.0), CubicSpring(2, [1], 1.0)])
-    points, events = _run(model, 2, energy_max=3.0)
+    points, events = _run(model, 2, energy_max=3.0, energy_start=0.05)
     branch_points = [e for e in events if e.type == "bp"]
     assert len(branch_points) == 1 and branch_points[0].status == "located"
     amplitude = brentq(lambda a: hill_trace(a, np.sqrt(0.6), 1.0, parametric_power=2) - 2.0, 0.2, 1.2, xtol=1e-13)
@@ -117,7 +118,7 @@ def test_branch_point_of_linearly_coupled_duffing_pair_against_hill_equation():
 def test_frequency_fold_located_against_energy_integral(tmp_path):
     k3, k5 = 1.0, -0.1
     model = StructuralModel([[1.0]], [[1.0]], [QuinticSpring(1, [0], k3, k5)])
-    points, events = _run(model, 1, energy_max=8.0, max_points=80, freq_min=0.05)
+    points, events = _run(model, 1, energy_max=8.0, max_points=80, freq_min=0.05, energy_start=0.5)
     folds = [e for e in events if e.type == "fold"]
     assert len(folds) == 1 and folds[0].detail == "frequency fold" and folds[0].status == "located"
 

@@ -56,10 +56,26 @@ class AbstractElement(torch.nn.Module, abc.ABC):
     def jacobian(self, x: torch.Tensor, v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Tangent stiffness ``df/dx`` and damping ``df/dv``, each ``(n, n)``, at one state ``(n,)``.
 
-        Computed by forward-mode autograd of :meth:`force`; subclasses may give a cheaper
-        autograd route (see :class:`ConnectionElement`), never a hand-derived formula.
+        Computed by reverse-mode autograd of :meth:`force` restricted to the element's own
+        ``dofs`` (one backward pass per touched DOF); subclasses may give a cheaper autograd
+        route (see :class:`ConnectionElement`), never a hand-derived formula.
         """
-        stiffness, damping = torch.func.jacfwd(self.force, argnums=(0, 1))(x, v)
+        index = torch.tensor(self.dofs)
+        stiffness = torch.zeros(self.n_dofs, self.n_dofs, dtype=x.dtype)
+        damping = torch.zeros_like(stiffness)
+        with torch.enable_grad():
+            x_local = x[index].detach().requires_grad_(True)
+            v_local = v[index].detach().requires_grad_(True)
+            x_full = x.detach().index_put((index,), x_local)
+            v_full = v.detach().index_put((index,), v_local)
+            force = self.force(x_full, v_full)[index]
+            for row, dof in enumerate(self.dofs):
+                dx, dv = torch.autograd.grad(force[row], (x_local, v_local), retain_graph=True,
+                                             allow_unused=True)
+                if dx is not None:
+                    stiffness[dof, index] = dx
+                if dv is not None:
+                    damping[dof, index] = dv
         return stiffness, damping
 
     @classmethod
