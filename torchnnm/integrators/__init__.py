@@ -8,6 +8,7 @@ from __future__ import annotations
 from typing import Any
 
 from .base import AbstractIntegrator, Propagation
+from .modal_splitting import ModalSplittingIntegrator
 from .torchdiffeq_solver import TorchdiffeqIntegrator
 
 INTEGRATORS: dict[str, type[AbstractIntegrator]] = {}
@@ -30,10 +31,12 @@ def make_integrator(name: str, **options: Any) -> AbstractIntegrator:
 
 
 register_integrator(TorchdiffeqIntegrator)
+register_integrator(ModalSplittingIntegrator)
 
 __all__ = [
     "AbstractIntegrator",
     "INTEGRATORS",
+    "ModalSplittingIntegrator",
     "Propagation",
     "TorchdiffeqIntegrator",
     "make_integrator",

@@ -1,0 +1,142 @@
+"""The airframe generator: mass, rigid-body invariance, mirror symmetry, geometry, mode table."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse
+
+from torchnnm.fem import AircraftConfig, build_aircraft
+from torchnnm.fem.describe import describe_modes, mirror_map
+from torchnnm.reduction import lowest_modes
+
+SMALL = AircraftConfig(mesh_density=2.0)
+
+
+@pytest.fixture(scope="module")
+def airframe():
+    return build_aircraft(SMALL)
+
+
+def test_total_mass_is_the_table_1_value(airframe):
+    for component in range(3):
+        rigid = np.zeros(airframe.n_dofs)
+        rigid[component::6] = 1.0
+        assert rigid @ (airframe.mass @ rigid) == pytest.approx(1945.0, rel=1e-12)
+
+
+def test_rigid_motions_only_load_the_landing_gear(airframe):
+    """Translations and a yaw rotation strain nothing but the 3 gear springs to the ground."""
+    gear = (SMALL.gear_longitudinal, SMALL.gear_lateral, SMALL.gear_vertical)
+    for component in range(3):
+        rigid = np.zeros(airframe.n_dofs)
+        rigid[component::6] = 1.0
+        assert rigid @ (airframe.stiffness @ rigid) == pytest.approx(3 * gear[component], rel=1e-8)
+    x, y = airframe.coords[:, 0], airframe.coords[:, 1]
+    yaw = np.zeros(airframe.n_dofs)
+    yaw[0::6], yaw[1::6], yaw[5::6] = -y, x, 1.0
+    grounded = np.abs(yaw @ (airframe.stiffness @ yaw))
+    # the gear nodes are where K differs from an assembly with (practically) no gear springs
+    elastic = build_aircraft(AircraftConfig(mesh_density=2.0, gear_vertical=1e-30, gear_lateral=1e-30,
+                                            gear_longitudinal=1e-30))
+    nodes = np.where(np.abs(airframe.stiffness.diagonal() - elastic.stiffness.diagonal())[2::6] > 0)[0]
+    assert len(nodes) == 3
+    expected = sum(gear[0] * y[n] ** 2 + gear[1] * x[n] ** 2 for n in nodes)
+    assert grounded == pytest.approx(expected, rel=1e-7)
+
+
+def test_matrices_are_symmetric_and_mirror_symmetric(airframe):
+    stiffness, mass = airframe.stiffness, airframe.mass
+    assert abs(stiffness - stiffness.T).max() <= 1e-12 * abs(stiffness).max()
+    mirror = mirror_map(airframe.coords, airframe.groups)
+    assert (mirror >= 0).all(), "every node has a mirror image about y = 0"
+    signs = np.tile([1.0, -1.0, 1.0, -1.0, 1.0, -1.0], airframe.coords.shape[0])
+    columns = (6 * mirror[:, None] + np.arange(6)).ravel()
+    reflect = scipy.sparse.csr_matrix((signs, (np.arange(airframe.n_dofs), columns)))
+    for matrix in (stiffness, mass):
+        image = reflect @ matrix @ reflect.T
+        assert abs(image - matrix).max() <= 1e-9 * abs(matrix).max()
+
+
+def test_geometry_matches_table_1(airframe):
+    coords = airframe.coords
+    assert coords[:, 0].max() - coords[:, 0].min() == pytest.approx(10.4, abs=1e-9)
+    # span over the tip tanks: tank axes at +-half_span, tank radius outside
+    assert 2 * (coords[:, 1].max() + SMALL.tank_radius) == pytest.approx(10.1, abs=1e-9)
+    wing_area = (SMALL.wing_root_chord + SMALL.wing_tip_chord) * SMALL.half_span
+    assert wing_area == pytest.approx(18.0, rel=1e-3)
+
+
+def test_attachments_are_coincident_vertical_springs(airframe):
+    assert len(airframe.attachments) == 4
+    assert len(set(airframe.connection_nodes)) == 8
+    for attachment in airframe.attachments:
+        wing, tank = attachment.wing_node, attachment.tank_node
+        np.testing.assert_allclose(airframe.coords[wing], airframe.coords[tank], atol=1e-12)
+        coupling = airframe.stiffness[6 * wing + 2, 6 * tank + 2]
+        assert coupling == pytest.approx(-SMALL.connection_vertical, rel=1e-12)
+
+
+def test_full_size_has_more_than_50000_dofs():
+    assert build_aircraft(AircraftConfig()).n_dofs >= 50_000
+
+
+def test_small_mesh_mode_table_resembles_table_2(airframe):
+    omega, shapes = lowest_modes(airframe.stiffness, airframe.mass, 30)
+    freq = omega / (2 * np.pi)
+    names = describe_modes(airframe, shapes, freq)
+    for k, (f, name) in enumerate(zip(freq, names)):
+        print(f"{k + 1:3d} {f:8.3f} Hz  {name}")
+    assert np.sum(freq < 4.0) == 9  # 6 suspension + 3 control-surface modes
+    assert names[9].startswith("symmetric wing") and "bending" in names[9]
+    assert 7.0 < freq[9] < 10.0  # paper: two-node wing bending 8.19 Hz
+    torsion = [f for f, n in zip(freq, names) if n.startswith("symmetric wing") and "torsion" in n]
+    assert torsion and 20.0 < torsion[-1] < 40.0  # paper: symmetric wing torsion 31.08 Hz
+
+
+def test_invalid_config_names_the_field():
+    with pytest.raises(ValueError, match="mesh_density"):
+        AircraftConfig(mesh_density=0.5)
+    with pytest.raises(ValueError, match="fuel_mass"):
+        AircraftConfig(fuel_mass=-1.0)
+
+
+def _read_large_field(path):
+    """Minimal reader of the large-field cards written by write_bulk_data: name -> list of fields."""
+    cards, current = [], None
+    for line in path.read_text().splitlines():
+        if line.startswith("*"):
+            current[1].extend(line[8 + 16 * k: 24 + 16 * k].strip() for k in range(4))
+        elif line[:8].rstrip().endswith("*"):
+            current = (line[:8].rstrip()[:-1], [line[8 + 16 * k: 24 + 16 * k].strip() for k in range(4)])
+            cards.append(current)
+    return cards
+
+
+def test_nastran_bulk_data_holds_the_model_mass(airframe, tmp_path):
+    """Shell rho*t*area + bar rho*A*L + CONM2 masses, read from the file, give 1945 kg."""
+    from torchnnm.fem.nastran import write_bulk_data
+
+    path = write_bulk_data(airframe, tmp_path / "aircraft.bdf")
+    text = path.read_text()
+    assert text.splitlines()[1] == "BEGIN BULK" and text.rstrip().endswith("ENDDATA")
+    cards = _read_large_field(path)
+    by_name: dict[str, list] = {}
+    for name, fields in cards:
+        by_name.setdefault(name, []).append(fields)
+    mesh = airframe.mesh
+    assert len(by_name["GRID"]) == mesh.n_nodes
+    assert len(by_name["CQUAD4"]) == len(mesh.quads) and len(by_name["CBAR"]) == len(mesh.beams)
+    assert len(by_name["CBUSH"]) == len(mesh.springs) == len(by_name["CORD2R"])
+    grid = {int(f[0]): np.array([float(v) for v in f[2:5]]) for f in by_name["GRID"]}
+    np.testing.assert_allclose(grid[1], airframe.coords[0], atol=1e-8)
+    density = {int(f[0]): float(f[4]) for f in by_name["MAT1"]}
+    shell = {int(f[0]): density[int(f[1])] * float(f[2]) for f in by_name["PSHELL"]}
+    bar = {int(f[0]): density[int(f[1])] * float(f[2]) for f in by_name["PBAR"]}
+    total = 0.0
+    for f in by_name["CQUAD4"]:
+        p1, p2, p3, p4 = (grid[int(v)] for v in f[2:6])
+        total += shell[int(f[1])] * 0.5 * np.linalg.norm(np.cross(p3 - p1, p4 - p2))
+    for f in by_name["CBAR"]:
+        total += bar[int(f[1])] * np.linalg.norm(grid[int(f[3])] - grid[int(f[2])])
+    total += sum(float(f[3]) for f in by_name["CONM2"])
+    assert total == pytest.approx(1945.0, rel=1e-3)  # quads are not exactly planar

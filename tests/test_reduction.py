@@ -1,0 +1,129 @@
+"""Craig-Bampton reduction: static exactness, accuracy on the small airframe, cache, export."""
+from __future__ import annotations
+
+import csv
+import json
+import time
+
+import numpy as np
+import pytest
+import scipy.io
+import scipy.linalg
+import scipy.sparse
+
+from torchnnm.elements import CubicSpring
+from torchnnm.fem import AircraftConfig, build_aircraft
+from torchnnm.fem.export import write_model_files
+from torchnnm.io import load_model
+from torchnnm.reduction import (
+    ReductionError,
+    check_accuracy,
+    craig_bampton,
+    read_sparse_matrix,
+)
+
+
+def _chain(n: int = 40) -> tuple[scipy.sparse.csc_matrix, scipy.sparse.csc_matrix]:
+    """Grounded spring-mass chain with uneven masses and stiffnesses."""
+    rng = np.random.default_rng(3)
+    k = rng.uniform(1.0, 3.0, n + 1)
+    stiffness = scipy.sparse.diags([k[:-1] + k[1:], -k[1:-1], -k[1:-1]], [0, 1, -1]).tocsc()
+    mass = scipy.sparse.diags(rng.uniform(0.5, 2.0, n)).tocsc()
+    return stiffness, mass
+
+
+def test_static_condensation_is_exact_for_boundary_loads():
+    """Constraint modes make the reduced static flexibility at the boundary equal the full one."""
+    stiffness, mass = _chain()
+    boundary = [3, 17, 30]
+    result = craig_bampton(stiffness, mass, boundary, n_modes=5)
+    full = np.linalg.inv(stiffness.toarray())[np.ix_(boundary, boundary)]
+    reduced = np.linalg.inv(result.stiffness)[:3, :3]
+    np.testing.assert_allclose(reduced, full, rtol=1e-10)
+    basis = result.expand(np.eye(result.n_reduced_dofs))
+    np.testing.assert_allclose(basis.T @ stiffness @ basis, result.stiffness, atol=1e-10)
+    np.testing.assert_allclose(basis.T @ mass @ basis, result.mass, atol=1e-12)
+
+
+def test_invalid_inputs_name_the_argument():
+    stiffness, mass = _chain(10)
+    with pytest.raises(ReductionError, match="boundary_dofs"):
+        craig_bampton(stiffness, mass, [0, 10], n_modes=2)
+    with pytest.raises(ReductionError, match="n_modes"):
+        craig_bampton(stiffness, mass, [0, 1], n_modes=9)
+    with pytest.raises(ReductionError, match="square"):
+        craig_bampton(stiffness[:, :9], mass, [0], n_modes=2)
+
+
+def test_user_matrices_round_trip(tmp_path):
+    stiffness, _ = _chain(12)
+    scipy.io.mmwrite(str(tmp_path / "K.mtx"), stiffness)
+    scipy.sparse.save_npz(tmp_path / "K.npz", stiffness)
+    np.savez(tmp_path / "dense.npz", k=stiffness.toarray())
+    for name in ("K.mtx", "K.npz", "dense.npz"):
+        assert abs(read_sparse_matrix(tmp_path / name) - stiffness).max() == 0.0
+    (tmp_path / "K.csv").write_text("1\n")
+    with pytest.raises(ReductionError, match="unsupported"):
+        read_sparse_matrix(tmp_path / "K.csv")
+    with pytest.raises(ReductionError, match="not found"):
+        read_sparse_matrix(tmp_path / "missing.npz")
+
+
+@pytest.fixture(scope="module")
+def reduced_airframe(tmp_path_factory):
+    cache = tmp_path_factory.mktemp("cache")
+    airframe = build_aircraft(AircraftConfig(mesh_density=2.0))
+    boundary = [6 * node + c for node in airframe.connection_nodes for c in range(6)]
+    began = time.perf_counter()
+    result = craig_bampton(airframe.stiffness, airframe.mass, boundary, n_modes=300, cache_dir=cache)
+    seconds = time.perf_counter() - began
+    accuracy = check_accuracy(result, airframe.stiffness, airframe.mass, cache_dir=cache)
+    return airframe, boundary, result, accuracy, cache, seconds
+
+
+def test_reduced_lnms_match_the_full_model_below_100_hz(reduced_airframe):
+    airframe, _, result, accuracy, _, _ = reduced_airframe
+    print(f"\n{airframe.n_dofs} -> {result.n_reduced_dofs} DOFs: {accuracy.summary()}")
+    assert result.n_reduced_dofs == 48 + 300
+    assert len(accuracy.full_hz) >= 30
+    assert accuracy.mac_min > 0.999
+    assert accuracy.freq_error_max < 2e-3
+    # a Rayleigh-Ritz model bounds the full frequencies from above (up to the eigensolver round-off
+    # on the 0.2 Hz suspension mode, whose eigenvalue is 1e-10 of the largest stiffness)
+    assert (accuracy.reduced_hz >= accuracy.full_hz * (1 - 1e-7)).all()
+
+
+def test_second_run_reads_the_cache(reduced_airframe):
+    airframe, boundary, result, accuracy, cache, seconds = reduced_airframe
+    began = time.perf_counter()
+    again = craig_bampton(airframe.stiffness, airframe.mass, boundary, n_modes=300, cache_dir=cache)
+    checked = check_accuracy(again, airframe.stiffness, airframe.mass, cache_dir=cache)
+    elapsed = time.perf_counter() - began
+    assert again.from_cache and not result.from_cache
+    assert elapsed < 0.2 * seconds
+    np.testing.assert_array_equal(again.stiffness, result.stiffness)
+    np.testing.assert_array_equal(checked.mac, accuracy.mac)
+    other = craig_bampton(airframe.stiffness, airframe.mass, boundary, n_modes=40, cache_dir=cache)
+    assert not other.from_cache  # a different input is a different key
+
+
+def test_exported_model_file_loads_with_the_tank_springs(reduced_airframe, tmp_path):
+    airframe, _, result, accuracy, _, _ = reduced_airframe
+    path = write_model_files(tmp_path, airframe, result, accuracy)
+    model = load_model(path)
+    assert model.n_dofs == result.n_reduced_dofs
+    springs = list(model.elements)
+    assert len(springs) == 4 and all(isinstance(s, CubicSpring) and s.k3 == -1e13 for s in springs)
+    for spring, attachment in zip(springs, airframe.attachments):
+        assert model.dof_labels[spring.dofs[0]] == f"{attachment.wing_node + 1}:3"
+        assert model.dof_labels[spring.dofs[1]] == f"{attachment.tank_node + 1}:3"
+    expected = np.sqrt(scipy.linalg.eigh(result.stiffness, result.mass, eigvals_only=True)) / (2 * np.pi)
+    np.testing.assert_allclose(model.linear_modes().freq_hz, expected, rtol=1e-8)
+    report = json.loads((tmp_path / "reduction.json").read_text())
+    assert report["n_full_dofs"] == airframe.n_dofs and report["n_reduced_dofs"] == 348
+    assert report["mac_min_0_100hz"] == pytest.approx(accuracy.mac_min)
+    assert report["freq_err_max_0_100hz"] == pytest.approx(accuracy.freq_error_max)
+    with (tmp_path / "modes.csv").open() as handle:
+        rows = list(csv.DictReader(handle))
+    assert list(rows[0]) == ["mode", "freq_hz", "description"]
+    assert float(rows[9]["freq_hz"]) == pytest.approx(expected[9], rel=1e-5)

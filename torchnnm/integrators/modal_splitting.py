@@ -1,0 +1,319 @@
+"""Exponential (impulse) splitting in modal coordinates for models with connection nonlinearities.
+
+In mass-normalised modal coordinates ``x = Phi q`` (``Phi' M Phi = I``, ``Phi' K Phi = Omega^2``)
+a model whose nonlinear elements are conservative :class:`~torchnnm.elements.ConnectionElement`
+reads
+
+    q'' + Omega^2 q + C' s(C q) = 0,     C = B' Phi  (m_e x n),
+
+with ``B`` the element localisation vectors and ``s`` the elements' scalar laws: the linear part
+is diagonal and integrated exactly, the nonlinear force is rank ``m_e``. One step of length
+``h`` is the Strang splitting (the impulse / Verlet-I method, Grubmüller et al. 1991; Tuckerman
+et al. 1992)
+
+    p <- p - h/2 F(q);  (q, p) <- exact rotation by Omega h;  p <- p - h/2 F(q),
+
+symmetric, symplectic and second order; consecutive half kicks share one force evaluation.
+
+Step resonance. The impulse method is unstable where ``omega h`` is near a multiple of pi
+(Garcia-Archilla, Sanz-Serna & Skeel 1999). Two remedies, both exact for the linear part:
+
+- ``max_step_phase``: the step count is raised until ``omega h <= max_step_phase`` for every mode
+  integrated dynamically (the default; no approximation beyond the splitting itself);
+- ``cutoff_hz``: modes above it are *condensed*: they keep their free linear vibration but
+  respond quasi-statically, ``q_s = -Omega_s^-2 C_s' s(d)``, to the element forces. The
+  deformation then solves the small system ``d + G s(d) = C_D q_D + C_S q_S,free`` with
+  ``G = C_S Omega_S^-2 C_S'`` (``m_e x m_e``, Newton), the static part is removed from the initial
+  state and added to the final one, and its velocity is neglected (relative error of order
+  ``(f_motion / cutoff_hz)^2`` on the condensed modes' share of the connection flexibility).
+
+Tangents are propagated through the same operations (rotations and rank-``m_e`` kick
+Jacobians), so they are the exact derivative of the discrete map: for a batch of ``m`` tangents one
+step costs a few element-wise products of ``(m, n)`` arrays and two ``(m, n) x (n, m_e)`` products.
+"""
+from __future__ import annotations
+
+import math
+import weakref
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+
+from ..elements import ConnectionElement
+from ..model import StructuralModel
+from .base import AbstractIntegrator, Propagation, check_fractions
+
+
+@dataclass(frozen=True)
+class _ModalData:
+    """Modal basis of one model: frequencies, shapes, projections and element couplings."""
+
+    omega: torch.Tensor  # (n,) [rad/s]
+    shapes: torch.Tensor  # (n, n) Phi
+    to_modal: torch.Tensor  # (n, n) M Phi, so that q = x @ M Phi
+    coupling: torch.Tensor  # (m_e, n) C = B' Phi
+    elements: tuple[ConnectionElement, ...]
+
+
+_MODAL_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _modal_data(model: StructuralModel) -> _ModalData:
+    if model in _MODAL_CACHE:
+        return _MODAL_CACHE[model]
+    elements = tuple(model.elements)
+    for element in elements:
+        if not isinstance(element, ConnectionElement) or not element.conservative:
+            raise ValueError(
+                f"the modal_splitting integrator needs conservative connection elements whose law "
+                f"depends on the deformation only; {element!r} is not one (use 'torchdiffeq')"
+            )
+    modes = model.linear_modes()
+    dtype = model.mass.dtype
+    shapes = torch.as_tensor(modes.shapes, dtype=dtype)
+    if elements:
+        localisation = torch.stack([e.localisation for e in elements])
+    else:
+        localisation = torch.zeros(0, model.n_dofs, dtype=dtype)
+    data = _ModalData(
+        omega=torch.as_tensor(modes.omega, dtype=dtype),
+        shapes=shapes,
+        to_modal=model.mass @ shapes,
+        coupling=localisation @ shapes,
+        elements=elements,
+    )
+    _MODAL_CACHE[model] = data
+    return data
+
+
+def _rotation(omega: torch.Tensor, step: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``cos(w h)``, ``sin(w h) / w`` and ``w sin(w h)`` of the exact flow of ``q'' = -w^2 q``."""
+    phase = omega * step
+    safe = torch.where(omega > 0, omega, torch.ones_like(omega))
+    sin_over = torch.where(omega > 0, torch.sin(phase) / safe, torch.full_like(omega, step))
+    return torch.cos(phase), sin_over, omega * torch.sin(phase)
+
+
+class _Kick:
+    """Element forces in modal coordinates, with the optional static condensation.
+
+    Arrays are full width (``n`` modes) with zero columns where they do not apply, so the
+    integrator never indexes by mode set inside its loop.
+    """
+
+    def __init__(self, data: _ModalData, dynamic: torch.Tensor) -> None:
+        self.data = data
+        static = ~dynamic
+        self.condensed = bool(static.any())
+        # force on the dynamic modes per unit element force (m_e, n)
+        self.coupling_dynamic = data.coupling * dynamic
+        # quasi-static response of the condensed modes per unit element force: q_s = -s @ response
+        safe = torch.where(static, data.omega, torch.ones_like(data.omega))
+        self.response = data.coupling * static / safe**2
+        self.flexibility = self.response @ data.coupling.T  # G (m_e, m_e)
+        self.evaluations = 0
+
+    def law(self, d: torch.Tensor, *, with_stiffness: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Element forces ``s(d)`` and, if asked, stiffnesses ``s'(d)``, each ``(..., m_e)``."""
+        elements = self.data.elements
+        if not elements:
+            return torch.zeros_like(d), torch.zeros_like(d)
+        zero = torch.zeros_like(d[..., 0])
+        if not with_stiffness:
+            return torch.stack([e.law(d[..., k], zero) for k, e in enumerate(elements)], -1), None
+        with torch.enable_grad():
+            d = d.detach().requires_grad_(True)
+            force = torch.stack([e.law(d[..., k], zero) for k, e in enumerate(elements)], -1)
+            (stiffness,) = torch.autograd.grad(force.sum(), d)
+        return force.detach(), stiffness
+
+    def deformation(self, reach: torch.Tensor, guess: torch.Tensor, *, with_stiffness: bool):
+        """Solve ``d + G s(d) = reach`` by Newton (exactly ``d = reach`` without condensation);
+        returns ``d`` and the element forces and stiffnesses at it."""
+        if not self.condensed:
+            return (reach, *self.law(reach, with_stiffness=with_stiffness))
+        d = guess
+        eye = torch.eye(reach.shape[-1], dtype=reach.dtype)
+        scale = reach.abs().amax().clamp_min(torch.finfo(reach.dtype).tiny)
+        for _ in range(30):
+            force, stiffness = self.law(d, with_stiffness=True)
+            residual = d + force @ self.flexibility.T - reach
+            if residual.abs().amax() <= 1e-14 * scale:
+                break
+            jacobian = eye + self.flexibility * stiffness.unsqueeze(-2)
+            d = d - torch.linalg.solve(jacobian, residual.unsqueeze(-1)).squeeze(-1)
+        return d, force, stiffness
+
+    def __call__(self, q: torch.Tensor, guess: torch.Tensor | None, *, with_stiffness: bool):
+        """Modal force ``(..., n)`` (zero on condensed modes), the deformation ``d`` and the
+        element forces and stiffnesses at it; ``q`` holds the free parts of condensed modes."""
+        self.evaluations += 1
+        reach = q @ self.data.coupling.T
+        d, force, stiffness = self.deformation(reach, reach if guess is None else guess,
+                                               with_stiffness=with_stiffness)
+        return force @ self.coupling_dynamic, d, force, stiffness
+
+    def tangent_deformation(self, reach: torch.Tensor, stiffness: torch.Tensor) -> torch.Tensor:
+        """``dd`` ``(m, m_e)`` from ``dreach = C dq`` ``(m, m_e)`` at one state."""
+        dd = reach
+        if self.condensed:
+            eye = torch.eye(stiffness.shape[-1], dtype=stiffness.dtype)
+            dd = dd @ torch.linalg.inv(eye + self.flexibility * stiffness.unsqueeze(-2)).T
+        return dd
+
+
+class _TangentFrame:
+    """Tangents ``u`` ``(m, 2n)`` in the rotating frame of the linear flow, ``[dq; dp](t) = R(t) u``.
+
+    A kick ``dp += -w C_D' (s' dd)`` at time ``t`` becomes two rank-``m_e`` updates of ``u``
+    (``R(t)^-1 = [[cos, -sin/w], [w sin, cos]]``), and ``C dq(t)`` two ``(m, n) x (n, m_e)``
+    products, so a step touches the ``(m, n)`` arrays four times, in BLAS calls.
+    """
+
+    def __init__(self, kick: _Kick, omega: torch.Tensor, dq: torch.Tensor, dp: torch.Tensor) -> None:
+        self.kick_data = kick
+        self.omega = omega
+        self.u_q = dq.clone()
+        self.u_p = dp.clone()
+
+    def kick(self, time: float, stiffness: torch.Tensor, weight: float) -> None:
+        """Apply the tangent of the kick of length ``weight`` [s] at ``time`` [s]."""
+        cos, sin_over, _ = _rotation(self.omega, time)
+        coupling = self.kick_data.data.coupling
+        reach = self.u_q @ (coupling * cos).T + self.u_p @ (coupling * sin_over).T
+        force = self.kick_data.tangent_deformation(reach, stiffness) * stiffness
+        dynamic = self.kick_data.coupling_dynamic
+        self.u_q.addmm_(force, dynamic * sin_over, alpha=weight)
+        self.u_p.addmm_(force, dynamic * cos, alpha=-weight)
+
+    def physical(self, time: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """``dq, dp`` at ``time`` [s]."""
+        cos, sin_over, omega_sin = _rotation(self.omega, time)
+        return cos * self.u_q + sin_over * self.u_p, cos * self.u_p - omega_sin * self.u_q
+
+
+@dataclass(frozen=True)
+class ModalSplittingIntegrator(AbstractIntegrator):
+    """Strang splitting with exact modal rotations and rank-``m_e`` kicks (module docstring).
+
+    Parameters
+    ----------
+    steps_per_period : smallest number of steps per period (second order: the error falls by 4
+        when it doubles)
+    max_step_phase : largest ``omega h`` [rad] allowed for a dynamically integrated mode; the step
+        count is raised to respect it (keeps clear of step resonance at ``omega h = pi``)
+    cutoff_hz : modes above this frequency [Hz] are condensed statically (None: none is)
+    """
+
+    name = "modal_splitting"
+    steps_per_period: int = 256
+    max_step_phase: float = 1.0
+    cutoff_hz: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.steps_per_period < 1:
+            raise ValueError(f"steps_per_period must be >= 1, got {self.steps_per_period}")
+        if not 0 < self.max_step_phase < math.pi:
+            raise ValueError(f"max_step_phase must be in (0, pi), got {self.max_step_phase}")
+        if self.cutoff_hz is not None and not self.cutoff_hz > 0:
+            raise ValueError(f"cutoff_hz must be positive or None, got {self.cutoff_hz}")
+
+    def step_count(self, model: StructuralModel, period: float) -> int:
+        """Steps used over ``period`` [s] for ``model``."""
+        data = _modal_data(model)
+        omega = data.omega[self._dynamic(data)]
+        needed = math.ceil(float(omega.max()) * period / self.max_step_phase) if len(omega) else 1
+        return max(self.steps_per_period, needed)
+
+    def _dynamic(self, data: _ModalData) -> torch.Tensor:
+        if self.cutoff_hz is None:
+            return torch.ones_like(data.omega, dtype=torch.bool)
+        return data.omega <= 2 * math.pi * self.cutoff_hz
+
+    def propagate(
+        self,
+        model: StructuralModel,
+        z0: torch.Tensor,
+        period: float,
+        *,
+        tangents: torch.Tensor | None = None,
+        fractions: Sequence[float] = (1.0,),
+    ) -> Propagation:
+        values = check_fractions(fractions)
+        if tangents is not None and z0.ndim != 1:
+            raise ValueError("tangents can only be propagated with an unbatched z0 of shape (2n,)")
+        if not period > 0:
+            raise ValueError(f"period must be positive, got {period}")
+        data = _modal_data(model)
+        kick = _Kick(data, self._dynamic(data))
+        with_tangents = tangents is not None
+        n = model.n_dofs
+        steps = self.step_count(model, period)
+        step = period / steps
+        with torch.no_grad():
+            x0, v0 = z0.split(n, dim=-1)
+            q, p = x0 @ data.to_modal, v0 @ data.to_modal
+            dq = dp = None
+            if with_tangents:
+                dx, dv = tangents.split(n, dim=-1)
+                dq, dp = dx @ data.to_modal, dv @ data.to_modal
+            if kick.condensed:
+                # the condensed modes start with their free part: remove the quasi-static one
+                force, stiffness = kick.law(q @ data.coupling.T, with_stiffness=with_tangents)
+                q = q + force @ kick.response
+                if with_tangents:
+                    dq = dq + ((dq @ data.coupling.T) * stiffness) @ kick.response
+            cos, sin_over, omega_sin = _rotation(data.omega, step)
+            half = 0.5 * step
+            modal_force, d, force, stiffness = kick(q, None, with_stiffness=with_tangents)
+            if with_tangents:
+                # tangents in the frame that rotates with the exact linear flow R(t):
+                # [dq; dp](t) = R(t) u, so only the rank-m_e kicks change u
+                frame = _TangentFrame(kick, data.omega, dq, dp)
+                frame.kick(0.0, stiffness, half)
+            outputs = []
+            done = 0
+            for fraction in values:
+                target = fraction * steps
+                whole = min(steps, int(math.floor(target + 1e-9)))
+                while done < whole:
+                    p = p - half * modal_force
+                    q, p = cos * q + sin_over * p, cos * p - omega_sin * q
+                    modal_force, d, force, stiffness = kick(q, d, with_stiffness=with_tangents)
+                    p = p - half * modal_force
+                    done += 1
+                    if with_tangents:
+                        frame.kick(done * step, stiffness, half if done == steps else step)
+                remainder = (target - whole) * step
+                if remainder > 1e-9 * step:
+                    outputs.append(self._partial(kick, data, (q, p, modal_force, d), remainder))
+                else:
+                    outputs.append(self._physical(kick, data, q, p, force))
+            images = None
+            if with_tangents:
+                dq, dp = frame.physical(period)
+                if kick.condensed:
+                    dd = kick.tangent_deformation(dq @ data.coupling.T, stiffness)
+                    dq = dq - (dd * stiffness) @ kick.response
+                images = torch.cat([dq @ data.shapes.T, dp @ data.shapes.T], dim=-1)
+        return Propagation(torch.stack(outputs), images, kick.evaluations)
+
+    @staticmethod
+    def _physical(kick: _Kick, data: _ModalData, q: torch.Tensor, p: torch.Tensor,
+                  force: torch.Tensor) -> torch.Tensor:
+        """State ``[x; v]`` from modal free parts, adding the static part of condensed modes."""
+        if kick.condensed:
+            q = q - force @ kick.response
+        return torch.cat([q @ data.shapes.T, p @ data.shapes.T], dim=-1)
+
+    def _partial(self, kick: _Kick, data: _ModalData, state: tuple, length: float) -> torch.Tensor:
+        """State after one extra splitting step of ``length`` [s] from a grid state (output only;
+        the grid, and so the map over the full period, does not depend on the output times)."""
+        q, p, modal_force, d = state
+        cos, sin_over, omega_sin = _rotation(data.omega, length)
+        p = p - 0.5 * length * modal_force
+        q, p = cos * q + sin_over * p, cos * p - omega_sin * q
+        modal_force, _, force, _ = kick(q, d, with_stiffness=False)
+        p = p - 0.5 * length * modal_force
+        return self._physical(kick, data, q, p, force)
