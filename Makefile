@@ -20,8 +20,9 @@ demo: setup
 	$(BIN)/torchnnm backbone twodof --mode 1 --energy-max 100 --out $(OUT)/s11p
 	$(BIN)/torchnnm backbone twodof --mode 2 --energy-max 100 --out $(OUT)/s11m
 
+# One BLAS/OpenMP thread: on a shared 2-core machine extra threads slow small dense solves ~50x.
 test: setup
-	$(BIN)/python -m pytest -q
+	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 $(BIN)/python -m pytest -q
 
 benchmark: setup
 	$(BIN)/python benchmarks/engine.py
