@@ -132,3 +132,18 @@ def test_frequency_fold_located_against_energy_integral(tmp_path):
     write_events_csv(events, tmp_path / "events.csv")
     header = (tmp_path / "events.csv").read_text().splitlines()[0].split(",")
     assert header[:5] == ["type", "energy", "freq_hz", "arclength", "status"]
+
+
+def test_stability_change_at_an_energy_fold_is_reported_as_the_fold_only():
+    from torchnnm.continuation.controller import _merge_fold_crossings
+    from torchnnm.events import Event
+
+    def event(kind: str, detail: str, energy: float) -> Event:
+        return Event(kind, "located", detail, 3, energy, 0.2, 5.0, 1.0, np.array([1 + 0j]),
+                     np.array([1 + 0j]), torch.zeros(2), torch.zeros(3))
+
+    merged = _merge_fold_crossings([event("fold", "energy fold", 4680.546279),
+                                    event("bp", "1 pair at +1", 4680.546293)], 1e-5)
+    assert [(e.type, e.detail) for e in merged] == [("fold", "energy fold (stability changes here)")]
+    separate = _merge_fold_crossings([event("fold", "energy fold", 100.0), event("bp", "x", 40.97)], 1e-5)
+    assert [e.type for e in separate] == ["fold", "bp"]

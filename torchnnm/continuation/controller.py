@@ -271,12 +271,13 @@ class Continuation:
                                 0, 0, scaling)
             return self._probe(point, scaling)
 
-        return [
+        events = [
             locate(kind, probe_a, probe_b, sigma_b, probe_at, scale=float(y_a.norm()),
                    after_point=a.index, config=detection)
             for kind in detect(probe_a, probe_b)
             if folds or not kind.endswith("fold")
         ]
+        return _merge_fold_crossings(events, detection.locate_tol)
 
     def _point(
         self,
@@ -338,3 +339,23 @@ class Continuation:
         if point.index + 1 >= stop.max_points:
             return f"max_points={stop.max_points} reached"
         return None
+
+
+def _merge_fold_crossings(events: list[Event], tol: float) -> list[Event]:
+    """Drop a ``bp`` that sits on an energy fold of the same step.
+
+    On a conservative family a non-trivial multiplier pair passes through +1 exactly where the
+    energy turns (the family direction and the energy direction exchange roles), so the stability
+    change there is the fold itself, not a branch point to switch at.
+    """
+    folds = [e for e in events if e.type == "fold" and e.detail == "energy fold"]
+    kept = []
+    for event in events:
+        on_fold = any(abs(event.energy - f.energy) <= 10 * tol * abs(f.energy) for f in folds)
+        if event.type == "bp" and on_fold:
+            continue
+        kept.append(event)
+    if len(kept) < len(events):
+        kept = [replace(e, detail="energy fold (stability changes here)")
+                if any(e is f for f in folds) else e for e in kept]
+    return kept
