@@ -77,6 +77,6 @@ def _amplitude_for_ratio(model: StructuralModel, shape: torch.Tensor, ratio: flo
             low = middle
         else:
             high = middle
-        if high - low < 1e-6:
+        if high - low < 1e-12:
             break
     return 10.0 ** (0.5 * (low + high))
