@@ -6,6 +6,8 @@
     every branch of an experiment config, in parallel (see :mod:`torchnnm.batch`).
 ``torchnnm compare RUN_A RUN_B [--plot FILE.png]``
     overlay the FEPs of two runs and print the frequency differences at matching energies.
+``torchnnm diagnose MODEL.toml CAMPAIGN.toml --out DIR``
+    find where measurement and model disagree, name the missing effect, add it, show the gap.
 ``torchnnm examples``
     list the built-in example models.
 """
@@ -22,6 +24,7 @@ import torch
 from .batch import BranchOutcome, run_experiment
 from .branch import read_branch
 from .compare import compare_runs
+from .diagnose import command as diagnose_command
 from .continuation import BranchPoint, ContinuationConfig, StepSizeConfig, StopConfig
 from .events import DetectionConfig
 from .examples import example_path, list_examples
@@ -101,6 +104,7 @@ def _build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--plot", type=Path, default=Path("compare_fep.png"), help="overlay plot (PNG)")
     compare.add_argument("--energies", type=int, default=8, help="matching energies per branch")
 
+    diagnose_command.add_parser(commands)
     commands.add_parser("examples", help="list the built-in example models")
     return parser
 
@@ -218,6 +222,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _run_experiment(args)
         if args.command == "compare":
             return _run_compare(args)
+        if args.command == "diagnose":
+            return diagnose_command.run(args)
         return _run_backbone(args)
     except (ModelFileError, ValueError, FileNotFoundError) as err:
         print(f"torchnnm: error: {err}", file=sys.stderr)

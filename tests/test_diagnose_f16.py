@@ -1,0 +1,53 @@
+"""The diagnose workflow on the F-16 ground vibration test data (experiments/f16_diagnose.py)."""
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from torchnnm.io.f16 import F16DataError, data_folder
+from torchnnm.io.model_file import load_model
+
+pytestmark = pytest.mark.f16
+SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "f16_diagnose.py"
+
+
+@pytest.fixture(scope="module")
+def folder() -> Path:
+    try:
+        return data_folder()
+    except F16DataError as err:
+        pytest.skip(f"F-16 benchmark data not available: {err}")
+
+
+@pytest.fixture(scope="module")
+def experiment():
+    spec = importlib.util.spec_from_file_location("f16_diagnose", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_linear_model_from_level_1_reproduces_the_identified_modes(folder, experiment, tmp_path):
+    modes = experiment.linear_model(folder, tmp_path / "linear.toml")
+    # The wing-torsion mode of level 1 (4.8 N sweep): 7.314 Hz, 0.47 % (notes/issue-4.md).
+    assert modes["frequency_hz"][1] == pytest.approx(7.314, abs=0.01)
+    assert modes["damping_ratio"][1] == pytest.approx(0.0047, abs=0.001)
+    model = load_model(tmp_path / "linear.toml")
+    assert np.allclose(model.linear_modes().freq_hz, modes["frequency_hz"], rtol=1e-9)
+
+
+@pytest.mark.slow
+def test_f16_diagnosis_names_the_payload_interface_and_shrinks_the_validation_gap(folder, experiment, tmp_path,
+                                                                                    monkeypatch):
+    monkeypatch.setattr("sys.argv", ["f16_diagnose.py", "--out", str(tmp_path), "--data", str(folder)])
+    experiment.main()
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert sorted(report["effect"]["dofs"]) == ["2:3", "3:3"]
+    assert report["effect"]["type"] in ("clearance", "friction", "cubic_stiffness", "nonlinear_damping")
+    assert report["validation"]["gap_after"] < report["validation"]["gap_before"]
+    rms = report["f16"]["e_rms_validation_m_s2"]
+    assert sum(rms["updated"].values()) < sum(rms["linear"].values())

@@ -1,0 +1,56 @@
+"""``torchnnm diagnose MODEL.toml CAMPAIGN.toml --out DIR``: the command-line hook.
+
+``torchnnm/cli.py`` wires it in with ``add_parser(subparsers)`` and dispatches to ``run(args)``.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .workflow import DiagnoseConfig, diagnose
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register the ``diagnose`` sub-command on ``subparsers``."""
+    parser = subparsers.add_parser(
+        "diagnose",
+        help="find where a campaign and a model disagree, name the missing effect, add it, show the gap",
+        description="Find -> name -> add -> show. Writes DIR/report.md, DIR/report.json and DIR/model_updated.toml.",
+    )
+    parser.add_argument("model", help="model file (TOML)")
+    parser.add_argument("campaign", help="campaign manifest (TOML) of UFF 58 runs")
+    parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument("--band", type=float, nargs=2, metavar=("F_LOW", "F_HIGH"),
+                        help="analysis band [Hz] (default 0.5 x lowest model frequency to 0.45 x sample rate)")
+    parser.add_argument("--substeps", type=int, default=2, help="RK4 steps per sample interval (default 2)")
+    parser.add_argument("--transient", type=float, default=0.0,
+                        help="seconds at the start of each run left out of the comparison (default 0)")
+    parser.add_argument("--location", action="append", metavar="DOF[,DOF]",
+                        help="candidate location, one DOF label (to ground) or two comma-separated; repeatable "
+                             "(default: every connection of the stiffness matrix)")
+    parser.add_argument("--min-improvement", type=float, default=0.01,
+                        help="smallest equation-error reduction for an effect to be added (default 0.01)")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    parser.set_defaults(handler=run)
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the diagnosis for parsed ``args``; returns the exit status (2 for invalid input)."""
+    locations = None
+    if args.location:
+        locations = tuple(tuple(part.strip() for part in item.split(",")) for item in args.location)
+    try:
+        config = DiagnoseConfig(
+            band=None if args.band is None else (args.band[0], args.band[1]), substeps=args.substeps,
+            transient=args.transient, locations=locations, min_improvement=args.min_improvement,
+        )
+        report = diagnose(args.model, args.campaign, args.out, config, progress=False if args.quiet else None)
+    except (ValueError, KeyError) as err:
+        print(f"torchnnm diagnose: error: {err}", file=sys.stderr)
+        return 2
+    effect = report["effect"]
+    print(f"effect: {effect['type']} at {effect['dofs']} {effect['parameters']}")
+    print(f"gap ({report['gap_metric']}): {report['gap_before']:.4f} -> {report['gap_after']:.4f}; "
+          f"validation {report['validation']['gap_before']:.4f} -> {report['validation']['gap_after']:.4f}")
+    return 0
