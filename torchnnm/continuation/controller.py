@@ -40,7 +40,8 @@ class BranchPoint:
     arclength : accumulated distance in scaled unknowns
     tangent : (2n + 1,) unit tangent in scaled unknowns, oriented along the continuation
     monodromy : (2n, 2n) ``dz(T)/dz0`` at the converged point
-    n_rhs_evals : vector-field evaluations spent on this point (including rejected tries)
+    n_rhs_evals : vector-field evaluations spent on this point (including rejected tries and
+        the localisation of the events it carries)
     rejected_steps : failed tries before this point was accepted
     floquet : non-trivial multipliers and stability (``None`` when detection is disabled)
     events : special points located between the previous point and this one
@@ -159,9 +160,10 @@ class Continuation:
                     new_point = self._point(result, point.index + 1, tangent, ds, arclength,
                                             spent, rejected, scaling)
                     if new_point.floquet is not None:
-                        events = self._events(point, new_point, problem, scaling, step_length,
-                                              folds=not state.at_branch_point)
-                        new_point = replace(new_point, events=tuple(events))
+                        events, located_cost = self._events(point, new_point, problem, scaling,
+                                                            step_length, folds=not state.at_branch_point)
+                        new_point = replace(new_point, events=tuple(events),
+                                            n_rhs_evals=new_point.n_rhs_evals + located_cost)
                     yield new_point
                     self.problem = problem
                     ds_next = next_step_size(ds, result.iterations, self.config.step)
@@ -244,11 +246,11 @@ class Continuation:
         sigma_b: float,
         *,
         folds: bool,
-    ) -> list[Event]:
-        """Detect and locate the events between consecutive points ``a`` and ``b``."""
+    ) -> tuple[list[Event], int]:
+        """Events between consecutive points ``a`` and ``b``, and the evaluations spent locating them."""
         detection = self.config.detection
         if not detection.enabled:
-            return []
+            return [], 0
         if b.floquet is not None and not b.floquet.reliable:
             warnings.warn(
                 f"point {b.index}: trivial Floquet multipliers drift by {b.floquet.trivial_drift:.2e} "
@@ -258,11 +260,13 @@ class Continuation:
             )
         probe_a, probe_b = self._probe(a, scaling), self._probe(b, scaling)
         y_a = scaling.to_scaled(a.z0, a.period)
+        spent = [0]
 
         def probe_at(sigma: float, guess: torch.Tensor) -> Probe | None:
             z_guess, period_guess = scaling.from_scaled(guess)
             result = correct(problem, z_guess, period_guess, scaling=scaling,
                              config=self.config.newton, tangent=a.tangent)
+            spent[0] += result.n_rhs_evals
             if not result.converged:
                 return None
             tangent = self._tangent(result.evaluation, scaling, previous=a.tangent)
@@ -277,7 +281,7 @@ class Continuation:
             for kind in detect(probe_a, probe_b)
             if folds or not kind.endswith("fold")
         ]
-        return _merge_fold_crossings(events, detection.locate_tol)
+        return _merge_fold_crossings(events, detection.locate_tol), spent[0]
 
     def _point(
         self,
