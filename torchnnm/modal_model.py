@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from .elements import AbstractElement
-from .io.model_file import ModelFileError, _elements, read_toml
+from .io.model_file import ModelFileError, read_elements, read_toml
 from .model import ModelError, StructuralModel
 
 _KEYS = {"name", "dofs", "frequencies", "damping", "shapes"}
@@ -124,7 +124,7 @@ def load_modal_model(path: str | Path) -> StructuralModel:
         shapes = np.array(table.get("shapes"), dtype=float)
     except (TypeError, ValueError):
         raise ModelFileError(path, "[modal_model].shapes", "must be a rectangular array of numbers (rows: DOFs)") from None
-    elements = _elements(path, document.get("nonlinearity", []), labels)
+    elements = read_elements(path, document.get("nonlinearity", []), labels)
     try:
         return modal_model(
             frequencies, damping if len(damping) > 1 else damping[0], shapes, labels, elements,

@@ -177,9 +177,10 @@ def compute_branch(
     writer, state, n_resumed = None, None, 0
     if out is not None:
         out = Path(out)
-        if resume and (out / "branch.csv").is_file() and len(read_branch(out)) > 0:
-            _check_resumable(out, read_branch(out).meta, meta)
-            writer = BranchWriter(out, scaling=read_branch(out).scaling, meta=meta, append=True,
+        existing = read_branch(out) if resume and (out / "branch.csv").is_file() else None
+        if existing is not None and len(existing) > 0:
+            _check_resumable(out, existing.meta, meta)
+            writer = BranchWriter(out, scaling=existing.scaling, meta=meta, append=True,
                                   extra_columns=STABILITY_COLUMNS)
             stored = writer.stored
             last = len(stored) - 1

@@ -66,7 +66,7 @@ def load_model(path: str | Path) -> StructuralModel:
     mass = _matrix(path, table, "mass")
     stiffness = _matrix(path, table, "stiffness")
     labels = _labels(path, table, mass.shape[0])
-    elements = _elements(path, document.get("nonlinearity", []), labels)
+    elements = read_elements(path, document.get("nonlinearity", []), labels)
     name = str(table.get("name", path.stem))
     damping = _damping(path, document.get("damping"), mass, stiffness)
     try:
@@ -106,7 +106,8 @@ def _labels(path: Path, table: dict[str, Any], n: int) -> list[str]:
     return labels
 
 
-def _elements(path: Path, tables: Any, labels: list[str]) -> list[AbstractElement]:
+def read_elements(path: Path, tables: Any, labels: list[str]) -> list[AbstractElement]:
+    """Build the ``[[nonlinearity]]`` tables of ``path`` on DOFs ``labels`` (shared by model forms)."""
     if not isinstance(tables, list):
         raise ModelFileError(path, "[[nonlinearity]]", "must be an array of tables ([[nonlinearity]])")
     index = {label: i for i, label in enumerate(labels)}
