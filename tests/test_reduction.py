@@ -117,8 +117,12 @@ def test_exported_model_file_loads_with_the_tank_springs(reduced_airframe, tmp_p
     for spring, attachment in zip(springs, airframe.attachments):
         assert model.dof_labels[spring.dofs[0]] == f"{attachment.wing_node + 1}:3"
         assert model.dof_labels[spring.dofs[1]] == f"{attachment.tank_node + 1}:3"
-    expected = np.sqrt(scipy.linalg.eigh(result.stiffness, result.mass, eigvals_only=True)) / (2 * np.pi)
-    np.testing.assert_allclose(model.linear_modes().freq_hz, expected, rtol=1e-8)
+    eigenvalues = scipy.linalg.eigh(result.stiffness, result.mass, eigvals_only=True)
+    expected = np.sqrt(eigenvalues) / (2 * np.pi)
+    # Eigenvalues are accurate to round-off relative to the largest one, so the softest modes only
+    # agree to an absolute tolerance on omega^2 (measured: 1e-8 relative on the 0.2 Hz mode in CI).
+    computed = (2 * np.pi * model.linear_modes().freq_hz) ** 2
+    np.testing.assert_allclose(computed, eigenvalues, rtol=1e-8, atol=1e-12 * eigenvalues.max())
     report = json.loads((tmp_path / "reduction.json").read_text())
     assert report["n_full_dofs"] == airframe.n_dofs and report["n_reduced_dofs"] == 348
     assert report["mac_min_0_100hz"] == pytest.approx(accuracy.mac_min)
