@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 import pytest
+import scipy.linalg
 import torch
 
 from torchnnm.diagnose import EFFECT_TYPES, DiagnoseConfig, candidate_specs, diagnose
@@ -59,24 +60,85 @@ def test_negative_control_answers_none_and_leaves_the_model_alone(negative_contr
     assert 0.005 < report["gap_before"] < 0.02
     assert not any(d["significant"] for d in report["discrepancies"])
     assert (out / "report.md").is_file() and all((out / f).is_file() for f in report["figures"])
+    assert report["backbone"]["status"] == "skipped" and "none" in report["backbone"]["note"]
+    assert "backbone.png" not in report["figures"]
 
 
-@pytest.mark.parametrize("effect, seed, key, linear_error", [
-    ("cubic_stiffness", 1, "k3", 0.02),
-    pytest.param("clearance", 2, "stiffness", 0.0, marks=pytest.mark.slow),
+def _diagnosed(folder, effect, seed, linear_error):
+    case = draw_case(folder, seed, effect=effect, linear_error=linear_error)
+    return case, diagnose(case.model_path, case.campaign_path, folder / "out", progress=False), folder / "out"
+
+
+@pytest.fixture(scope="module")
+def hidden_cubic(tmp_path_factory):
+    """Hidden hardening cubic spring at 2:1-3:1 (seed 1), nominal model with 2 % spring errors."""
+    return _diagnosed(tmp_path_factory.mktemp("cubic"), "cubic_stiffness", 1, 0.02)
+
+
+@pytest.fixture(scope="module")
+def hidden_clearance(tmp_path_factory):
+    """Hidden softening clearance to ground at 4:1 (seed 2)."""
+    return _diagnosed(tmp_path_factory.mktemp("clearance"), "clearance", 2, 0.0)
+
+
+@pytest.mark.parametrize("diagnosis, key", [
+    ("hidden_cubic", "k3"),
+    pytest.param("hidden_clearance", "stiffness", marks=pytest.mark.slow),
 ])
-def test_hidden_effect_is_named_fitted_and_closes_the_validation_gap(tmp_path, effect, seed, key, linear_error):
-    case = draw_case(tmp_path, seed, effect=effect, linear_error=linear_error)
-    report = diagnose(case.model_path, case.campaign_path, tmp_path / "out", progress=False)
+def test_hidden_effect_is_named_fitted_and_closes_the_validation_gap(request, diagnosis, key):
+    case, report, out = request.getfixturevalue(diagnosis)
     _check_effect(report, case.truth)
     fitted = report["effect"]["parameters"][key]
     assert fitted == pytest.approx(case.truth.parameters[key], rel=0.05)
     assert report["effect"]["uncertainty"][key] < 0.05 * abs(fitted)
     assert report["validation"]["gap_after"] < 0.3 * report["validation"]["gap_before"]
     assert any(d["kind"] == "amplitude_dependent" and d["significant"] for d in report["discrepancies"])
-    updated = load_model(tmp_path / "out" / "model_updated.toml")
+    updated = load_model(out / "model_updated.toml")
     assert [e.type_name for e in updated.elements] == [report["effect"]["element_type"]]
     assert report["effect"]["type"] in EFFECT_TYPES
+
+
+def test_backbone_of_the_updated_model_follows_single_mode_harmonic_balance(hidden_cubic):
+    """The updated model's backbone against the first-order single-mode harmonic-balance estimate.
+
+    With ``x = a phi cos(w t)`` (``phi`` mass-normalised) the cubic force projected on the mode gives
+    ``w^2 = w0^2 + 3/4 k3 phi_c^4 a^2 = w0^2 + 3/4 k3 phi_c^2 A^2`` with ``A = phi_c a`` the
+    first-harmonic amplitude of the connection deformation. It is the first term of an expansion in
+    ``eps = 3/4 k3 phi_c^2 A^2 / w0^2`` (about twice the relative frequency shift); the other modes
+    and the third harmonic, which the cubic force drives, enter at ``O(eps^2)``, so the relative error
+    of the estimated shift is ``O(eps)``: the tolerance is 3 x the estimated relative shift (measured
+    on this chain: 2.3-2.9 x, the same factor from a 0.1 % to a 10 % shift, so the error does fall
+    linearly with the shift). At small amplitude the backbone must be the linear mode (eigvalsh).
+    """
+    _, report, out = hidden_cubic
+    backbone = report["backbone"]
+    assert backbone["status"] == "computed" and backbone["dofs"] == ["2:1", "3:1"] and backbone["mode"] == 2
+    assert (out / "backbone.png").is_file() and "backbone.png" in report["figures"]
+    assert "![backbone.png](backbone.png)" in (out / "report.md").read_text()
+    updated = load_model(out / "model_updated.toml")
+    k3 = float(updated.elements[0].k3)
+    eigenvalues, shapes = scipy.linalg.eigh(updated.stiffness.numpy(), updated.mass.numpy())
+    w0 = math.sqrt(eigenvalues[1])
+    phi_c = shapes[1, 1] - shapes[2, 1]
+    curve = backbone["updated"]
+    amplitude, freq = np.array(curve["amplitude_m"]), 2 * math.pi * np.array(curve["freq_hz"])
+    estimate = np.sqrt(w0**2 + 0.75 * k3 * phi_c**2 * amplitude**2)
+    assert freq[0] == pytest.approx(w0, rel=1e-4)
+    assert freq[0] - w0 == pytest.approx(estimate[0] - w0, rel=0.01)
+    largest = max(p["amplitude_m"] for p in backbone["measured"])
+    assert amplitude[-1] >= largest  # continued past the largest measured level
+    at_largest = np.interp(largest, amplitude, freq)
+    estimated = math.sqrt(w0**2 + 0.75 * k3 * phi_c**2 * largest**2)
+    assert 0.03 < (estimated - w0) / w0  # a real shift, not the linear end
+    assert at_largest - w0 == pytest.approx(estimated - w0, rel=3 * (estimated - w0) / w0)
+    # The nominal model is linear: its backbone is its linear frequency, flat.
+    nominal = load_model(report["model"])
+    f_nominal = math.sqrt(scipy.linalg.eigh(nominal.stiffness.numpy(), nominal.mass.numpy())[0][1]) / (2 * math.pi)
+    assert backbone["nominal"]["kind"] == "linear"
+    assert backbone["nominal"]["freq_hz"] == pytest.approx([f_nominal] * 2, rel=1e-12)
+    # The measured points are the Find stage's identified frequencies of mode 2, one per level.
+    found = [d["freq_measured_hz"] for d in report["discrepancies"] if d["mode"] == 2]
+    assert [p["freq_hz"] for p in backbone["measured"]] == found and len(found) == 5
 
 
 def test_forward_difference_jacobian_matches_autograd_gradient(tmp_path):

@@ -37,6 +37,14 @@ class BandSummary:
     sensor: str
 
 
+def affected_band(bands: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
+    """The report band that carries the discrepancy: amplitude-dependent first, then the steepest trend."""
+    if not bands:
+        return None
+    rank = {"amplitude_dependent": 0, "amplitude_independent": 1, "none": 2}
+    return min(bands, key=lambda b: (rank[b["kind"]], -abs(b["freq_shift_trend_per_log_amplitude"])))
+
+
 def mode_bands(model: StructuralModel, analysis_band: tuple[float, float], record_seconds: float) -> list[tuple[int, tuple[float, float]]]:
     """Bands ``f_j (1 -+ w)`` around the linear modes inside the analysis band, split at midpoints."""
     freq = model.linear_modes().freq_hz

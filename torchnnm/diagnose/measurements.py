@@ -125,6 +125,19 @@ def prepare_runs(
     return runs, skipped, split
 
 
+def displacement(run: MeasuredRun, label: str, band: tuple[float, float]) -> np.ndarray | None:
+    """Displacement (T,) [m] at DOF ``label`` band-limited to ``band`` [Hz], from its measured channel.
+
+    Displacement channels are preferred (no integration), then velocity, then acceleration;
+    ``None`` when no response channel sits at ``label``.
+    """
+    at_label = [i for i, channel in enumerate(run.channels) if channel.label == label]
+    if not at_label:
+        return None
+    best = min(at_label, key=lambda i: _ORDER[run.channels[i].quantity])
+    return band_limit(run.response[best], run.sample_rate, band, -_ORDER[run.channels[best].quantity])
+
+
 def _states(
     model: StructuralModel, channels: list[Channel], rows: np.ndarray, sample_rate: float, band: tuple[float, float]
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:

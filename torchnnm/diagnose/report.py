@@ -12,16 +12,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ..model import StructuralModel  # noqa: E402
-from .find import _frfs  # noqa: E402
+from .find import _frfs, affected_band  # noqa: E402
 from .measurements import MeasuredRun  # noqa: E402
-
-
-def _affected_band(report: dict[str, Any]) -> dict[str, Any] | None:
-    bands = report["bands"]
-    if not bands:
-        return None
-    rank = {"amplitude_dependent": 0, "amplitude_independent": 1, "none": 2}
-    return min(bands, key=lambda b: (rank[b["kind"]], -abs(b["freq_shift_trend_per_log_amplitude"])))
 
 
 def _plot_frfs(path: Path, band: dict[str, Any], runs: Sequence[MeasuredRun], before, after, model) -> None:
@@ -48,7 +40,7 @@ def _plot_frfs(path: Path, band: dict[str, Any], runs: Sequence[MeasuredRun], be
 def _plot_frequency_amplitude(path: Path, band: dict[str, Any], report: dict[str, Any]) -> None:
     figure, ax = plt.subplots(figsize=(6, 4))
     for key, label, style in (("discrepancies", "model before", "s--"), ("discrepancies_after", "model after", "o-")):
-        rows = [d for d in report[key] if d["band_hz"] == band["band_hz"]]  # ascending level already
+        rows = [d for d in report[key] if d["mode"] == band["mode"]]  # ascending level already
         levels = [d["level"] for d in rows]
         if key == "discrepancies":
             ax.plot(levels, [d["freq_measured_hz"] for d in rows], "k^", label="measured")
@@ -62,17 +54,58 @@ def _plot_frequency_amplitude(path: Path, band: dict[str, Any], report: dict[str
     plt.close(figure)
 
 
+def _plot_backbone(path: Path, backbone: dict[str, Any]) -> None:
+    """Nominal and updated backbones (frequency against deformation amplitude) and the measured points."""
+    figure, ax = plt.subplots(figsize=(6.5, 4.2))
+    for key, style in (("nominal", "--"), ("updated", "-")):
+        curve = backbone[key]
+        ax.plot(np.asarray(curve["amplitude_m"]) * 1e3, curve["freq_hz"], style,
+                label=f"{key} model backbone ({curve['kind']})")
+    for use, marker in (("estimation", "ko"), ("validation", "ks")):
+        points = [p for p in backbone["measured"] if p["use"] == use]
+        if points:
+            ax.plot([p["amplitude_m"] * 1e3 for p in points], [p["freq_hz"] for p in points], marker,
+                    mfc="none" if use == "validation" else "k", label=f"measured ({use})")
+    ax.set_xlabel(f"amplitude at {'-'.join(backbone['dofs'])} [mm]")
+    ax.set_ylabel("frequency [Hz]")
+    ax.set_title(f"mode {backbone['mode']}: NNM backbone against the measurement")
+    ax.legend(fontsize=8)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
+def _backbone_lines(backbone: dict[str, Any]) -> list[str]:
+    lines = ["", "### Backbone", "", f"{backbone['note']}."]
+    if backbone["status"] == "skipped":
+        return lines
+    lines += ["", f"Amplitude: {backbone['amplitude_measure']} ({'-'.join(backbone['dofs'])}).", "",
+              "| level | use | amplitude [m] | f measured [Hz] | f updated backbone [Hz] |", "|---|---|---|---|---|"]
+    for p in backbone["measured"]:
+        at = p["freq_updated_backbone_hz"]
+        lines.append(f"| {p['level']} | {p['use']} | {p['amplitude_m']:.4g} | {p['freq_hz']:.4f} | "
+                     f"{'-' if at is None else f'{at:.4f}'} |")
+    for key in ("nominal", "updated"):
+        curve = backbone[key]
+        lines += ["", f"{key}: {len(curve['freq_hz'])} points, {curve['freq_hz'][0]:.4f} -> "
+                      f"{curve['freq_hz'][-1]:.4f} Hz ({curve['stop_reason']}; {curve['seconds']:.1f} s)"]
+    return lines
+
+
 def write_report(
     out: Path, report: dict[str, Any], runs: Sequence[MeasuredRun], before, after,
     model: StructuralModel, updated: StructuralModel,
 ) -> None:
     """Write the figures and ``report.md`` into ``out``; adds ``report["figures"]``."""
-    band = _affected_band(report)
+    band = affected_band(report["bands"])
     figures = []
     if band is not None:
         _plot_frfs(out / "frf_before_after.png", band, runs, before, after, model)
         _plot_frequency_amplitude(out / "frequency_amplitude.png", band, report)
         figures = ["frf_before_after.png", "frequency_amplitude.png"]
+    if report["backbone"]["status"] != "skipped":
+        _plot_backbone(out / "backbone.png", report["backbone"])
+        figures.append("backbone.png")
     report["figures"] = figures
     effect = report["effect"]
     lines = [
@@ -115,5 +148,6 @@ def write_report(
               "", "| run | level | use | gap before | gap after |", "|---|---|---|---|---|"]
     lines += [f"| {r['run']} | {r['level']} | {r['use']} | {r['gap_before']:.4f} | {r['gap_after']:.4f} |"
               for r in report["runs"]]
+    lines += _backbone_lines(report["backbone"])
     lines += [""] + [f"![{name}]({name})" for name in figures]
     (out / "report.md").write_text("\n".join(lines) + "\n")

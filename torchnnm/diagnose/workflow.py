@@ -15,8 +15,9 @@ import torch
 
 from ..io.campaign import read_campaign
 from ..io.model_file import load_model
+from .backbone import BackboneConfig, show_backbone
 from .candidates import LINEAR_DAMPING, LINEAR_STIFFNESS, NONE, LinearSpring, Location, ModalDampingChange, build_element, connections
-from .find import find_discrepancies
+from .find import affected_band, find_discrepancies
 from .fit import FitResult, fit_parameters
 from .measurements import prepare_runs
 from .report import write_report
@@ -36,6 +37,7 @@ class DiagnoseConfig:
     locations : candidate locations (lists of 1 or 2 DOF labels); default every connection of ``K``
     min_improvement : smallest equation-error RSS reduction [-] for an effect to be added
     max_iterations : Levenberg-Marquardt iterations of the fit
+    backbone : how the NNM backbone of the affected mode is continued (Show stage)
     """
 
     band: tuple[float, float] | None = None
@@ -44,6 +46,7 @@ class DiagnoseConfig:
     locations: tuple[tuple[str, ...], ...] | None = None
     min_improvement: float = 0.01
     max_iterations: int = 8
+    backbone: BackboneConfig = BackboneConfig()
 
     def __post_init__(self) -> None:
         if self.band is not None and not (len(self.band) == 2 and 0 <= self.band[0] < self.band[1]):
@@ -245,6 +248,9 @@ def diagnose(
         "model": str(model_path), "campaign": str(campaign_path),
         "seconds": time.perf_counter() - started,
     }
+    report["backbone"] = show_backbone(model, updated, effect, affected_band(report["bands"]), discrepancies, runs,
+                                       config.backbone)
+    say("show", f"backbone: {report['backbone']['status']} ({report['backbone']['note']})")
     write_report(out, report, runs, before, after, model, updated)
     report["seconds"] = time.perf_counter() - started
     (out / "report.json").write_text(json.dumps(report, indent=2, default=float) + "\n")

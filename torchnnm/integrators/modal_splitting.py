@@ -44,6 +44,11 @@ from ..elements import ConnectionElement
 from ..model import StructuralModel
 from .base import AbstractIntegrator, Propagation, check_fractions
 
+_FIXED_POINT_ITERATIONS = 12
+# kicks per block of the tangent propagation: the (m, 2n) tangents are read and updated once per
+# block in two matrix products instead of four memory-bound passes per kick
+_TANGENT_BLOCK = 32
+
 
 @dataclass(frozen=True)
 class _ModalData:
@@ -106,8 +111,9 @@ class _Kick:
         self.data = data
         static = ~dynamic
         self.condensed = bool(static.any())
+        self.coupling = data.coupling  # deformation per unit modal coordinate (m_e, n)
         # force on the dynamic modes per unit element force (m_e, n)
-        self.coupling_dynamic = data.coupling * dynamic
+        self.coupling_dynamic = self.coupling * dynamic
         # quasi-static response of the condensed modes per unit element force: q_s = -s @ response
         safe = torch.where(static, data.omega, torch.ones_like(data.omega))
         self.response = data.coupling * static / safe**2
@@ -129,27 +135,50 @@ class _Kick:
         return force.detach(), stiffness
 
     def deformation(self, reach: torch.Tensor, guess: torch.Tensor, *, with_stiffness: bool):
-        """Solve ``d + G s(d) = reach`` by Newton (exactly ``d = reach`` without condensation);
-        returns ``d`` and the element forces and stiffnesses at it."""
+        """Solve ``d + G s(d) = reach`` (exactly ``d = reach`` without condensation); returns ``d``
+        and the element forces and, if asked, stiffnesses at it.
+
+        ``G s'(d)`` is the condensed modes' share of the connection flexibility times the relative
+        nonlinear stiffness, usually far below one, so the fixed point ``d <- reach - G s(d)`` from
+        the previous step's ``d`` converges in a few law evaluations without derivatives; Newton
+        takes over when it contracts by less than a half per iteration.
+        """
         if not self.condensed:
             return (reach, *self.law(reach, with_stiffness=with_stiffness))
-        d = guess
+        tol = 1e-14 * float(reach.abs().amax().clamp_min(torch.finfo(reach.dtype).tiny))
+        d, previous, converged = guess, math.inf, False
+        for _ in range(_FIXED_POINT_ITERATIONS):
+            force, _ = self.law(d, with_stiffness=False)
+            updated = reach - force @ self.flexibility.T
+            change = float((updated - d).abs().amax())
+            d = updated
+            if change <= tol:
+                converged = True
+                break
+            if change > 0.5 * previous:
+                break
+            previous = change
+        if not converged:
+            d = self._newton(reach, d, tol)
+        force, stiffness = self.law(d, with_stiffness=with_stiffness)
+        return d, force, stiffness
+
+    def _newton(self, reach: torch.Tensor, d: torch.Tensor, tol: float) -> torch.Tensor:
         eye = torch.eye(reach.shape[-1], dtype=reach.dtype)
-        scale = reach.abs().amax().clamp_min(torch.finfo(reach.dtype).tiny)
         for _ in range(30):
             force, stiffness = self.law(d, with_stiffness=True)
             residual = d + force @ self.flexibility.T - reach
-            if residual.abs().amax() <= 1e-14 * scale:
+            if float(residual.abs().amax()) <= tol:
                 break
             jacobian = eye + self.flexibility * stiffness.unsqueeze(-2)
             d = d - torch.linalg.solve(jacobian, residual.unsqueeze(-1)).squeeze(-1)
-        return d, force, stiffness
+        return d
 
     def __call__(self, q: torch.Tensor, guess: torch.Tensor | None, *, with_stiffness: bool):
         """Modal force ``(..., n)`` (zero on condensed modes), the deformation ``d`` and the
         element forces and stiffnesses at it; ``q`` holds the free parts of condensed modes."""
         self.evaluations += 1
-        reach = q @ self.data.coupling.T
+        reach = q @ self.coupling.T
         d, force, stiffness = self.deformation(reach, reach if guess is None else guess,
                                                with_stiffness=with_stiffness)
         return force @ self.coupling_dynamic, d, force, stiffness
@@ -163,34 +192,61 @@ class _Kick:
         return dd
 
 
-class _TangentFrame:
-    """Tangents ``u`` ``(m, 2n)`` in the rotating frame of the linear flow, ``[dq; dp](t) = R(t) u``.
+def _rotations(omega: torch.Tensor, times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`_rotation` at several ``times`` ``(k,)`` [s]: three ``(k, n)`` arrays."""
+    phase = times.unsqueeze(-1) * omega
+    safe = torch.where(omega > 0, omega, torch.ones_like(omega))
+    sin_over = torch.where(omega > 0, torch.sin(phase) / safe, times.unsqueeze(-1).expand_as(phase))
+    return torch.cos(phase), sin_over, omega * torch.sin(phase)
 
-    A kick ``dp += -w C_D' (s' dd)`` at time ``t`` becomes two rank-``m_e`` updates of ``u``
-    (``R(t)^-1 = [[cos, -sin/w], [w sin, cos]]``), and ``C dq(t)`` two ``(m, n) x (n, m_e)``
-    products, so a step touches the ``(m, n)`` arrays four times, in BLAS calls.
+
+def _propagate_tangents(
+    kick: _Kick,
+    omega: torch.Tensor,
+    dq: torch.Tensor,
+    dp: torch.Tensor,
+    times: torch.Tensor,
+    weights: torch.Tensor,
+    stiffness: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Tangents ``dq, dp`` ``(m, n)`` through the kicks at ``times`` ``(K,)`` [s] of lengths
+    ``weights`` ``(K,)`` [s] with element stiffnesses ``stiffness`` ``(K, m_e)``; returns them at
+    ``times[-1]``.
+
+    The tangents live in the frame rotating with the exact linear flow, ``[dq; dp](t) = R(t) U``,
+    ``U = [u_q, u_p]`` ``(m, 2n)``, where a kick is the rank-``m_e`` update ``U <- U (I + M_k B_k G_k)``:
+    ``M_k`` ``(2n, m_e)`` maps ``U`` to the deformation ``C dq(t_k)``, ``B_k`` is the elements' tangent
+    stiffness (with the condensation) and ``G_k`` ``(m_e, 2n)`` the kick in the rotating frame. In a block
+    of kicks starting from ``U_s``, ``U_s M_j`` for all of them is one product, the updates of earlier
+    kicks of the block enter through the small ``G_i M_j``, and ``U_s`` is updated once at the end.
     """
-
-    def __init__(self, kick: _Kick, omega: torch.Tensor, dq: torch.Tensor, dp: torch.Tensor) -> None:
-        self.kick_data = kick
-        self.omega = omega
-        self.u_q = dq.clone()
-        self.u_p = dp.clone()
-
-    def kick(self, time: float, stiffness: torch.Tensor, weight: float) -> None:
-        """Apply the tangent of the kick of length ``weight`` [s] at ``time`` [s]."""
-        cos, sin_over, _ = _rotation(self.omega, time)
-        coupling = self.kick_data.data.coupling
-        reach = self.u_q @ (coupling * cos).T + self.u_p @ (coupling * sin_over).T
-        force = self.kick_data.tangent_deformation(reach, stiffness) * stiffness
-        dynamic = self.kick_data.coupling_dynamic
-        self.u_q.addmm_(force, dynamic * sin_over, alpha=weight)
-        self.u_p.addmm_(force, dynamic * cos, alpha=-weight)
-
-    def physical(self, time: float) -> tuple[torch.Tensor, torch.Tensor]:
-        """``dq, dp`` at ``time`` [s]."""
-        cos, sin_over, omega_sin = _rotation(self.omega, time)
-        return cos * self.u_q + sin_over * self.u_p, cos * self.u_p - omega_sin * self.u_q
+    coupling, dynamic = kick.coupling, kick.coupling_dynamic
+    m, n = dq.shape
+    m_e = coupling.shape[0]
+    u = torch.cat([dq, dp], dim=-1)
+    for start in range(0, len(times), _TANGENT_BLOCK):
+        block = slice(start, start + _TANGENT_BLOCK)
+        cos, sin_over, _ = _rotations(omega, times[block])
+        size = cos.shape[0]
+        reach_map = torch.cat([coupling * cos.unsqueeze(1), coupling * sin_over.unsqueeze(1)], dim=-1)
+        reach_map = reach_map.reshape(size * m_e, 2 * n).T  # (2n, b m_e), columns per kick then element
+        w = weights[block].reshape(size, 1, 1)
+        update = torch.cat([w * dynamic * sin_over.unsqueeze(1), -w * dynamic * cos.unsqueeze(1)], dim=-1)
+        update = update.reshape(size * m_e, 2 * n)  # (b m_e, 2n)
+        reach_start = u @ reach_map
+        interaction = update @ reach_map
+        forces = torch.empty(m, size * m_e, dtype=u.dtype)
+        for j in range(size):
+            columns = slice(j * m_e, (j + 1) * m_e)
+            reach = reach_start[:, columns]
+            if j:
+                reach = reach + forces[:, : j * m_e] @ interaction[: j * m_e, columns]
+            k_stiffness = stiffness[start + j]
+            forces[:, columns] = kick.tangent_deformation(reach, k_stiffness) * k_stiffness
+        u.addmm_(forces, update)
+    cos, sin_over, omega_sin = _rotation(omega, float(times[-1]))
+    u_q, u_p = u.split(n, dim=-1)
+    return cos * u_q + sin_over * u_p, cos * u_p - omega_sin * u_q
 
 
 @dataclass(frozen=True)
@@ -246,11 +302,11 @@ class ModalSplittingIntegrator(AbstractIntegrator):
         if not period > 0:
             raise ValueError(f"period must be positive, got {period}")
         data = _modal_data(model)
-        kick = _Kick(data, self._dynamic(data))
-        with_tangents = tangents is not None
         n = model.n_dofs
         steps = self.step_count(model, period)
         step = period / steps
+        kick = _Kick(data, self._dynamic(data))
+        with_tangents = tangents is not None
         with torch.no_grad():
             x0, v0 = z0.split(n, dim=-1)
             q, p = x0 @ data.to_modal, v0 @ data.to_modal
@@ -260,18 +316,14 @@ class ModalSplittingIntegrator(AbstractIntegrator):
                 dq, dp = dx @ data.to_modal, dv @ data.to_modal
             if kick.condensed:
                 # the condensed modes start with their free part: remove the quasi-static one
-                force, stiffness = kick.law(q @ data.coupling.T, with_stiffness=with_tangents)
+                force, stiffness = kick.law(q @ kick.coupling.T, with_stiffness=with_tangents)
                 q = q + force @ kick.response
                 if with_tangents:
-                    dq = dq + ((dq @ data.coupling.T) * stiffness) @ kick.response
+                    dq = dq + ((dq @ kick.coupling.T) * stiffness) @ kick.response
             cos, sin_over, omega_sin = _rotation(data.omega, step)
             half = 0.5 * step
             modal_force, d, force, stiffness = kick(q, None, with_stiffness=with_tangents)
-            if with_tangents:
-                # tangents in the frame that rotates with the exact linear flow R(t):
-                # [dq; dp](t) = R(t) u, so only the rank-m_e kicks change u
-                frame = _TangentFrame(kick, data.omega, dq, dp)
-                frame.kick(0.0, stiffness, half)
+            stiffnesses = [stiffness]
             outputs = []
             done = 0
             for fraction in values:
@@ -283,8 +335,7 @@ class ModalSplittingIntegrator(AbstractIntegrator):
                     modal_force, d, force, stiffness = kick(q, d, with_stiffness=with_tangents)
                     p = p - half * modal_force
                     done += 1
-                    if with_tangents:
-                        frame.kick(done * step, stiffness, half if done == steps else step)
+                    stiffnesses.append(stiffness)
                 remainder = (target - whole) * step
                 if remainder > 1e-9 * step:
                     outputs.append(self._partial(kick, data, (q, p, modal_force, d), remainder))
@@ -292,9 +343,14 @@ class ModalSplittingIntegrator(AbstractIntegrator):
                     outputs.append(self._physical(kick, data, q, p, force))
             images = None
             if with_tangents:
-                dq, dp = frame.physical(period)
+                # kicks at every grid time, the first and last of half length
+                times = torch.arange(steps + 1, dtype=z0.dtype) * step
+                weights = torch.full((steps + 1,), step, dtype=z0.dtype)
+                weights[[0, -1]] = half
+                dq, dp = _propagate_tangents(kick, data.omega, dq, dp, times, weights,
+                                             torch.stack(stiffnesses))
                 if kick.condensed:
-                    dd = kick.tangent_deformation(dq @ data.coupling.T, stiffness)
+                    dd = kick.tangent_deformation(dq @ kick.coupling.T, stiffness)
                     dq = dq - (dd * stiffness) @ kick.response
                 images = torch.cat([dq @ data.shapes.T, dp @ data.shapes.T], dim=-1)
         return Propagation(torch.stack(outputs), images, kick.evaluations)
