@@ -21,10 +21,12 @@ from torchnnm.diagnose.command import add_parser, run
 from torchnnm.diagnose.fit import _evaluate
 from torchnnm.diagnose.measurements import band_limit, prepare_runs, split_uses
 from torchnnm.diagnose.simulate import SimulationConfig, simulate_runs, weighted_residuals, with_elements
-from torchnnm.diagnose.synthetic import draw_case
+from torchnnm.diagnose.candidates import Location, build_elements
+from torchnnm.diagnose.synthetic import LABELS, MASSES, SPRINGS, draw_case, stiffness_matrix
 from torchnnm.elements import ELEMENT_TYPES, CubicSpring, register_element
 from torchnnm.io.campaign import read_campaign
 from torchnnm.io.model_file import load_model
+from torchnnm.model import StructuralModel
 
 REPORT_KEYS = {"discrepancies", "effect", "candidates", "gap_before", "gap_after", "gap_metric", "validation"}
 
@@ -204,6 +206,22 @@ def test_split_and_bad_input_give_clear_errors(tmp_path, negative_control):
         DiagnoseConfig(min_improvement=-1.0)
     with pytest.raises(ValueError, match="band"):
         DiagnoseConfig(band=(5.0, 1.0))
+    with pytest.raises(ValueError, match="one or two DOF labels"):
+        DiagnoseConfig(locations=(("1:1", "2:1", "3:1"),))
+    with pytest.raises(ValueError, match="each connection once"):
+        DiagnoseConfig(locations=((("1:1", "2:1"), ("1:1", "2:1")),))
+
+
+def test_a_group_location_shares_one_parameter_over_its_connections():
+    """A group of two connections builds one element per connection, all holding the same parameter."""
+    group = Location.parse([("1:1", "2:1"), ("3:1", "4:1")])
+    assert [m.labels for m in group.members] == [("1:1", "2:1"), ("3:1", "4:1")] and group.name == "1:1-2:1+3:1-4:1"
+    assert Location.parse(("2:1",)).members == (Location(("2:1",)),)
+    model = StructuralModel(np.diag(MASSES), stiffness_matrix(SPRINGS), dof_labels=LABELS)
+    spec = next(s for s in candidate_specs() if s.effect == "cubic_stiffness")
+    k3 = torch.tensor(2.0e5, dtype=torch.float64)
+    elements = build_elements(model, spec, group, {"k3": k3}, {})
+    assert [e.dofs for e in elements] == [(0, 1), (2, 3)] and all(e.k3 is k3 for e in elements)
 
 
 @pytest.mark.slow

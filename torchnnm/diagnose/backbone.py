@@ -35,6 +35,7 @@ from ..model import StructuralModel
 from ..motion import sample_orbit
 from ..shooting import ShootingProblem, VelocityPhase
 from .candidates import LINEAR_DAMPING, LINEAR_STIFFNESS, NONE, Location
+from .find import affected_band
 from .measurements import MeasuredRun, displacement
 
 AMPLITUDE_MEASURE = "first-harmonic amplitude of the deformation at the location [m]"
@@ -51,6 +52,7 @@ class BackboneConfig:
     max_points : continuation points at most
     steps_per_period : steps of the modal splitting integrator per period
     n_samples : samples of one period for the first-harmonic amplitude
+    mode : the mode (1-based) drawn; default the mode of the band that carries the discrepancy
     """
 
     margin: float = 1.2
@@ -59,6 +61,7 @@ class BackboneConfig:
     max_points: int = 40
     steps_per_period: int = 128
     n_samples: int = 64
+    mode: int | None = None
 
     def __post_init__(self) -> None:
         if not self.margin >= 1.0:
@@ -67,6 +70,8 @@ class BackboneConfig:
             raise ValueError(f"start_fraction must be in (0, 1), got {self.start_fraction}")
         if not self.freq_ratio > 1.0:
             raise ValueError(f"freq_ratio must be > 1, got {self.freq_ratio}")
+        if self.mode is not None and self.mode < 1:
+            raise ValueError(f"mode must be a 1-based mode number or None, got {self.mode}")
         if self.max_points < 2 or self.steps_per_period < 8 or self.n_samples < 8:
             raise ValueError("max_points must be >= 2, steps_per_period and n_samples >= 8, got "
                              f"{self.max_points}, {self.steps_per_period}, {self.n_samples}")
@@ -188,17 +193,26 @@ def _skipped(note: str, **extra: Any) -> dict[str, Any]:
 
 
 def show_backbone(
-    model: StructuralModel, updated: StructuralModel, effect: Mapping[str, Any], band: Mapping[str, Any] | None,
+    model: StructuralModel, updated: StructuralModel, effect: Mapping[str, Any], bands: Sequence[Mapping[str, Any]],
     discrepancies: Sequence[Mapping[str, Any]], runs: Sequence[MeasuredRun], config: BackboneConfig = BackboneConfig(),
 ) -> dict[str, Any]:
     """The ``backbone`` entry of the report: nominal and updated backbones and the measured points.
 
-    effect : the report's effect (``type``, ``dofs``); band : the affected band (``band_hz``, ``mode``)
+    effect : the report's effect (``type``, ``dofs``: the amplitude is taken at its first connection)
+    bands : the report's bands (``band_hz``, ``mode``, ``kind``); the one of ``config.mode``, or else
+        the one that carries the discrepancy (:func:`~torchnnm.diagnose.find.affected_band`), is drawn
     discrepancies : the Find stage's records (per band and level)
     """
     if effect["type"] in (NONE, LINEAR_STIFFNESS, LINEAR_DAMPING):
         return _skipped(f"the effect is {effect['type']}: linear, so the backbone is the linear frequency "
                         "of the mode (no amplitude dependence to draw)")
+    if config.mode is None:
+        band = affected_band(bands)
+    else:
+        band = next((b for b in bands if b["mode"] == config.mode), None)
+        if band is None:
+            return _skipped(f"mode {config.mode} has no band the Find stage could resolve (outside the analysis "
+                            "band, or too few frequency lines in it: a longer record resolves it)")
     if band is None:
         return _skipped("no resonance band inside the analysis band")
     location = Location(tuple(effect["dofs"]))

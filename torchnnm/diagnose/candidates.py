@@ -132,9 +132,41 @@ class ModalDampingChange(AbstractElement):
 
 @dataclass(frozen=True)
 class Location:
-    """Where a connection effect sits: one DOF label (to ground) or two (across a connection)."""
+    """Where a connection effect sits: one DOF label (to ground) or two (across a connection).
+
+    group : further connections that carry the same effect with the same parameters (nominally
+        identical joints, e.g. the four tank attachments of an aircraft); empty for one connection.
+        ``indices``, ``vector`` and ``deformation`` describe the first connection, ``members`` all.
+    """
 
     labels: tuple[str, ...]
+    group: tuple[tuple[str, ...], ...] = ()
+
+    @classmethod
+    def parse(cls, entry: Sequence[str] | Sequence[Sequence[str]]) -> Location:
+        """``("a", "b")`` or ``("a",)`` is one connection; ``(("a", "b"), ("c", "d"), ...)`` a group."""
+        entry = tuple(entry)
+        if entry and all(isinstance(item, str) for item in entry):
+            members = (entry,)
+        elif entry and all(not isinstance(item, str) and 1 <= len(item) <= 2 for item in entry):
+            members = tuple(tuple(item) for item in entry)
+        else:
+            raise ValueError(f"a location is one or two DOF labels, or a list of such connections (a group); "
+                             f"got {entry!r}")
+        if len(members[0]) not in (1, 2) or len(set(members)) != len(members):
+            raise ValueError(f"a location needs one or two DOF labels per connection, each connection once; "
+                             f"got {entry!r}")
+        return cls(members[0], members[1:])
+
+    @property
+    def members(self) -> tuple[Location, ...]:
+        """Every connection of the location, each as a single-connection location."""
+        return (Location(self.labels),) + tuple(Location(member) for member in self.group)
+
+    @property
+    def name(self) -> str:
+        """``"a-b"``, or ``"a-b+c-d+..."`` for a group."""
+        return "+".join("-".join(member.labels) for member in self.members)
 
     def indices(self, model: StructuralModel) -> list[int]:
         return [model.dof_index(label) for label in self.labels]
@@ -192,7 +224,8 @@ def build_element(
     parameters: Mapping[str, float | torch.Tensor],
     fixed: Mapping[str, Any],
 ) -> AbstractElement:
-    """The element of ``spec`` at ``location``; tensor ``parameters`` are set on its attributes."""
+    """The element of ``spec`` at ``location`` (its first connection); tensor ``parameters`` are set on
+    its attributes."""
     table: dict[str, Any] = {"type": spec.element_type, "dofs": list(location.labels), **fixed}
     for key, value in parameters.items():
         table[key] = _spec_value(spec, key, float(value) if not isinstance(value, torch.Tensor) else float(value.detach()))
@@ -203,6 +236,17 @@ def build_element(
             current = getattr(element, spec.attributes[key])
             setattr(element, spec.attributes[key], (value,) if isinstance(current, tuple) else value)
     return element
+
+
+def build_elements(
+    model: StructuralModel,
+    spec: CandidateSpec,
+    location: Location,
+    parameters: Mapping[str, float | torch.Tensor],
+    fixed: Mapping[str, Any],
+) -> list[AbstractElement]:
+    """One element of ``spec`` per connection of ``location``, all sharing ``parameters``."""
+    return [build_element(model, spec, member, parameters, fixed) for member in location.members]
 
 
 def resolved_fixed(spec: CandidateSpec, d_max: float, v_max: float) -> dict[str, Any]:

@@ -16,6 +16,11 @@ from .find import _frfs, affected_band  # noqa: E402
 from .measurements import MeasuredRun  # noqa: E402
 
 
+def _where(entry: dict[str, Any]) -> str:
+    """``"a-b"`` for one connection, ``"a-b+c-d"`` for a group, ``""`` for none."""
+    return "+".join("-".join(labels) for labels in entry.get("connections", [entry["dofs"]]) if labels)
+
+
 def _plot_frfs(path: Path, band: dict[str, Any], runs: Sequence[MeasuredRun], before, after, model) -> None:
     low, high = band["band_hz"]
     width = high - low
@@ -126,15 +131,15 @@ def write_report(
             f"{d['peak_ratio']:.3f} | {d['response_error']:.3f} | {d['significant']} | {d['kind']} |"
         )
     lines += ["", "Localisation (equation-error RSS reduction of the best effect at each connection):", ""]
-    lines += [f"- {'-'.join(item['dofs'])}: {item['rss_reduction']:.3f}" for item in report["localisation"]]
+    lines += [f"- {item['location']}: {item['rss_reduction']:.3f}" for item in report["localisation"]]
     lines += ["", "## 2. Name", "", "| rank | type | dofs | score | dBIC | RSS reduction | with linear background |",
               "|---|---|---|---|---|---|---|"]
     for rank, c in enumerate(report["candidates"][:10], 1):
-        where = "-".join(c["dofs"]) or (f"mode {c['mode']}" if "mode" in c else "")
+        where = _where(c) or (f"mode {c['mode']}" if "mode" in c else "")
         lines.append(f"| {rank} | {c['type']} | {where} | {c['score']:.3f} | {c['delta_bic']:.1f} | "
                      f"{c['rss_reduction']:.3f} | {c['with_linear_background']} |")
     lines += ["", f"Decision: {report['decision']}.", "", "## 3. Add", ""]
-    lines.append(f"Effect **{effect['type']}** at {effect['dofs'] or effect.get('mode', '-')}:")
+    lines.append(f"Effect **{effect['type']}** at {_where(effect) or effect.get('mode', '-')}:")
     for key, value in effect["parameters"].items():
         sigma = effect["uncertainty"].get(key)
         lines.append(f"- {key} = {value:.6g}" + (f" +- {sigma:.3g} (1 sigma)" if sigma is not None else " (fixed)"))

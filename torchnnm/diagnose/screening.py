@@ -31,7 +31,7 @@ from .candidates import (
     LinearSpring,
     Location,
     ModalDampingChange,
-    build_element,
+    build_elements,
     candidate_specs,
     resolved_fixed,
 )
@@ -62,7 +62,13 @@ class Hypothesis:
 
     @property
     def dofs(self) -> list[str]:
+        """DOF labels of the (first) connection; ``[]`` for a modal damping change."""
         return [] if self.location is None else list(self.location.labels)
+
+    @property
+    def connections(self) -> list[list[str]]:
+        """DOF labels of every connection of the location (several for a group)."""
+        return [] if self.location is None else [list(m.labels) for m in self.location.members]
 
 
 @dataclass(frozen=True)
@@ -86,9 +92,11 @@ def _stack(runs: Sequence[MeasuredRun], transient: float) -> tuple[np.ndarray, .
     return tuple(np.concatenate(p) for p in parts)
 
 
-def _force(element, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+def _force(elements, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Summed force ``(T, n)`` [N] of ``elements`` on the measured states."""
     with torch.no_grad():
-        return element.force(torch.as_tensor(x), torch.as_tensor(v)).numpy()
+        x, v = torch.as_tensor(x), torch.as_tensor(v)
+        return sum(element.force(x, v) for element in elements).numpy()
 
 
 def _fit(columns: list[np.ndarray], target: np.ndarray) -> tuple[np.ndarray, float]:
@@ -100,6 +108,38 @@ def _fit(columns: list[np.ndarray], target: np.ndarray) -> tuple[np.ndarray, flo
     coefficients, *_ = np.linalg.lstsq(design / norms, target, rcond=None)
     residual = target - (design / norms) @ coefficients
     return coefficients / norms, float(residual @ residual)
+
+
+class _Background:
+    """Least squares with the linear background columns, by projection (Frisch-Waugh-Lovell).
+
+    The background is orthonormalised once (SVD, rank-revealing like ``lstsq``), so the joint fit of
+    a candidate column with it costs two products with the basis instead of a fresh
+    ``(N, 1 + p)`` least-squares solve: the candidate's coefficient and the joint RSS are those of
+    the projected column against the projected target.
+    """
+
+    def __init__(self, columns: list[np.ndarray], target: np.ndarray) -> None:
+        design = np.stack(columns, axis=1)
+        norms = np.linalg.norm(design, axis=0)
+        norms[norms == 0] = 1.0
+        basis, singular, _ = np.linalg.svd(design / norms, full_matrices=False)
+        rank = int(np.sum(singular > singular.max() * max(design.shape) * np.finfo(float).eps))
+        self.basis = basis[:, :rank]
+        self.target = self.project(target)
+
+    def project(self, column: np.ndarray) -> np.ndarray:
+        return column - self.basis @ (self.basis.T @ column)
+
+    def fit(self, column: np.ndarray) -> tuple[float, float]:
+        """Coefficient of ``column`` fitted together with the background, and the joint RSS."""
+        projected = self.project(column)
+        square = float(projected @ projected)
+        cross = float(projected @ self.target)
+        rss = float(self.target @ self.target)
+        if square == 0.0:
+            return 0.0, rss
+        return cross / square, rss - cross * cross / square
 
 
 def screen(
@@ -133,15 +173,16 @@ def screen(
     n = model.n_dofs
     background_columns, background_names = [], []
     for location in locations:
-        element = LinearSpring(n, location.indices(model), 1.0)
-        background_columns.append(whiten(_force(element, x, v)))
+        springs = [LinearSpring(n, member.indices(model), 1.0) for member in location.members]
+        background_columns.append(whiten(_force(springs, x, v)))
         background_names.append((LINEAR_STIFFNESS, location, None))
     for mode in range(n):
         element = ModalDampingChange(model, [mode], [torch.tensor(1.0, dtype=torch.float64)])
-        background_columns.append(whiten(_force(element, x, v)))
+        background_columns.append(whiten(_force([element], x, v)))
         background_names.append((LINEAR_DAMPING, None, mode))
     background_coefficients, _ = _fit(background_columns, target)
     p_background = len(background_columns)
+    joint = _Background(background_columns, target)
 
     hypotheses = [Hypothesis(NONE, None, None, None, {}, {}, 0, bic(rss_none, 0), 0.0, False)]
     for column, (kind, location, mode) in zip(background_columns, background_names):
@@ -151,8 +192,8 @@ def screen(
                                      bic(rss, 1), 1.0 - rss / rss_none, False))
     localisation = []
     for location in locations:
-        d = location.deformation(model, x)
-        d_dot = location.deformation(model, v)
+        d = np.stack([member.deformation(model, x) for member in location.members], axis=-1)
+        d_dot = np.stack([member.deformation(model, v) for member in location.members], axis=-1)
         d_max, v_max = float(np.abs(d).max()), float(np.abs(d_dot).max())
         best_here = 0.0
         for spec in candidate_specs():
@@ -163,22 +204,22 @@ def screen(
             best: Hypothesis | None = None
             for shape in shapes:
                 extra = {} if shape is None else {spec.shape[0]: shape}
-                element = build_element(model, spec, location, {spec.amplitude: 1.0, **extra}, fixed)
-                column = whiten(_force(element, x, v))
+                elements = build_elements(model, spec, location, {spec.amplitude: 1.0, **extra}, fixed)
+                column = whiten(_force(elements, x, v))
                 p_own = 1 + (shape is not None)
-                for with_background in (False, True):
-                    columns = [column] + (background_columns if with_background else [])
-                    coefficients, rss = _fit(columns, target)
+                alone, rss_alone = _fit([column], target)
+                for with_background, (coefficient, rss) in ((False, (float(alone[0]), rss_alone)),
+                                                            (True, joint.fit(column))):
                     p = p_own + (p_background if with_background else 0)
                     candidate = Hypothesis(
-                        spec.effect, location, None, spec, {spec.amplitude: float(coefficients[0]), **extra},
+                        spec.effect, location, None, spec, {spec.amplitude: coefficient, **extra},
                         fixed, p, bic(rss, p), 1.0 - rss / rss_none, with_background,
                     )
                     if best is None or candidate.bic < best.bic:
                         best = candidate
             hypotheses.append(best)
             best_here = max(best_here, best.rss_reduction)
-        localisation.append({"dofs": list(location.labels), "rss_reduction": best_here,
+        localisation.append({"dofs": list(location.labels), "location": location.name, "rss_reduction": best_here,
                              "max_deformation": d_max, "max_deformation_rate": v_max})
     bics = np.array([h.bic for h in hypotheses])
     weights = np.exp(-(bics - bics.min()) / 2.0)
@@ -188,7 +229,7 @@ def screen(
         key=lambda h: h.bic,
     )
     background = {
-        "stiffness": {"|".join(loc.labels): float(c) for (kind, loc, _), c in
+        "stiffness": {"+".join("|".join(m.labels) for m in loc.members): float(c) for (kind, loc, _), c in
                       zip(background_names, background_coefficients) if kind == LINEAR_STIFFNESS},
         "damping_ratio": [float(c) for (kind, _, _), c in zip(background_names, background_coefficients)
                           if kind == LINEAR_DAMPING],

@@ -41,14 +41,14 @@ def write_updated_model(
     target: Path,
     model: StructuralModel,
     *,
-    element: Mapping[str, Any] | None,
+    elements: Sequence[Mapping[str, Any]] = (),
     stiffness_changes: Sequence[tuple[Sequence[str], float]] = (),
     damping_changes: Sequence[float] | None = None,
     comment: str = "",
 ) -> None:
     """Write ``target``: ``source`` re-emitted with the changes.
 
-    element : a ``[[nonlinearity]]`` table to add (``type``, ``dofs``, parameters) or ``None``
+    elements : ``[[nonlinearity]]`` tables to add (``type``, ``dofs``, parameters)
     stiffness_changes : ``(labels, k)`` linear springs [N/m] folded into the stiffness matrix
     damping_changes : per-mode damping ratio changes (ascending modes), written as ``[damping].modal``
     """
@@ -74,6 +74,6 @@ def write_updated_model(
         damping = {"modal": [float(r) for r in np.clip(ratios, 0.0, None)]}
     if damping is not None:
         lines += [""] + _table("[damping]", damping)
-    for table in list(document.get("nonlinearity", [])) + ([dict(element)] if element else []):
+    for table in list(document.get("nonlinearity", [])) + [dict(element) for element in elements]:
         lines += [""] + _table("[[nonlinearity]]", table)
     target.write_text("\n".join(lines) + "\n")

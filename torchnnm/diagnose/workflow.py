@@ -16,8 +16,17 @@ import torch
 from ..io.campaign import read_campaign
 from ..io.model_file import load_model
 from .backbone import BackboneConfig, show_backbone
-from .candidates import LINEAR_DAMPING, LINEAR_STIFFNESS, NONE, LinearSpring, Location, ModalDampingChange, build_element, connections
-from .find import affected_band, find_discrepancies
+from .candidates import (
+    LINEAR_DAMPING,
+    LINEAR_STIFFNESS,
+    NONE,
+    LinearSpring,
+    Location,
+    ModalDampingChange,
+    build_elements,
+    connections,
+)
+from .find import find_discrepancies
 from .fit import FitResult, fit_parameters
 from .measurements import prepare_runs
 from .report import write_report
@@ -34,7 +43,8 @@ class DiagnoseConfig:
 
     band : analysis band [Hz]; default ``(0.5 f_1, 0.45 fs)`` (``f_1`` the lowest model mode)
     substeps : RK4 steps per sample; transient : seconds left out at the start of each run
-    locations : candidate locations (lists of 1 or 2 DOF labels); default every connection of ``K``
+    locations : candidate locations, each 1 or 2 DOF labels (a connection) or a tuple of such connections
+        (a group of identical joints sharing one effect); default every connection of ``K``
     min_improvement : smallest equation-error RSS reduction [-] for an effect to be added
     max_iterations : Levenberg-Marquardt iterations of the fit
     backbone : how the NNM backbone of the affected mode is continued (Show stage)
@@ -57,8 +67,7 @@ class DiagnoseConfig:
         if not 0 <= self.min_improvement < 1:
             raise ValueError(f"min_improvement must be in [0, 1), got {self.min_improvement}")
         for location in self.locations or ():
-            if len(location) not in (1, 2):
-                raise ValueError(f"locations must hold one or two DOF labels each, got {location!r}")
+            Location.parse(location)
 
 
 class Progress:
@@ -81,7 +90,7 @@ def _factory(model, hypothesis: Hypothesis):
     n = model.n_dofs
     if hypothesis.type == LINEAR_STIFFNESS:
         keys = ["k"]
-        make = lambda p: [LinearSpring(n, hypothesis.location.indices(model), p[0])]
+        make = lambda p: [LinearSpring(n, member.indices(model), p[0]) for member in hypothesis.location.members]
     elif hypothesis.type == LINEAR_DAMPING:
         keys = ["dzeta"]
         make = lambda p: [ModalDampingChange(model, [hypothesis.mode], [p[0]])]
@@ -89,8 +98,8 @@ def _factory(model, hypothesis: Hypothesis):
         spec = hypothesis.spec
         keys = [spec.amplitude] + ([spec.shape[0]] if spec.shape is not None and spec.fit_shape else [])
         constant = {k: v for k, v in hypothesis.parameters.items() if k not in keys}
-        make = lambda p: [build_element(model, spec, hypothesis.location, {**constant, **dict(zip(keys, p))},
-                                        hypothesis.fixed)]
+        make = lambda p: build_elements(model, spec, hypothesis.location, {**constant, **dict(zip(keys, p))},
+                                        hypothesis.fixed)
     initial = [hypothesis.parameters[k] for k in keys]
     return make, keys, initial
 
@@ -135,11 +144,11 @@ def diagnose(
         say("find", f"mode {summary.mode} band {summary.band_hz[0]:.3g}-{summary.band_hz[1]:.3g} Hz: {summary.kind}")
 
     # 2. Name
-    locations = ([Location(tuple(l)) for l in config.locations] if config.locations is not None
+    locations = ([Location.parse(entry) for entry in config.locations] if config.locations is not None
                  else connections(model))
     screening = screen(model, estimation, locations, transient=config.transient)
     winner = screening.hypotheses[0]
-    say("name", "ranking: " + ", ".join(f"{h.type}@{'-'.join(h.dofs) or h.mode} {h.score:.2f}"
+    say("name", "ranking: " + ", ".join(f"{h.type}@{h.location.name if h.location else h.mode} {h.score:.2f}"
                                          for h in screening.hypotheses[:4]))
     accepted = winner.type != NONE and winner.rss_reduction >= config.min_improvement
     decision = ("accepted" if accepted else
@@ -151,7 +160,7 @@ def diagnose(
                               "score": float(next(h.score for h in screening.hypotheses if h.type == NONE))}
     updated = model
     fit: FitResult | None = None
-    element_table = None
+    element_tables: list[dict[str, Any]] = []
     stiffness_changes: list[tuple[list[str], float]] = []
     damping_changes = None
     if accepted:
@@ -173,6 +182,8 @@ def diagnose(
         updated = with_elements(base, factory(values))
         names = (lambda k: winner.spec.report_name(k)) if winner.spec else (lambda k: k)
         effect = {"type": winner.type, "dofs": winner.dofs, "parameters": {}, "uncertainty": {}, "score": winner.score}
+        if len(winner.connections) > 1:
+            effect["connections"] = winner.connections
         for key, value, sigma in zip(keys, fit.values, fit.sigma):
             effect["parameters"][names(key)] = float(value)
             effect["uncertainty"][names(key)] = float(sigma)
@@ -185,20 +196,20 @@ def diagnose(
         if winner.with_background:
             effect["linear_background_equation_error"] = screening.background
         if winner.type == LINEAR_STIFFNESS:
-            stiffness_changes.append((winner.dofs, float(fit.values[0])))
+            stiffness_changes += [(labels, float(fit.values[0])) for labels in winner.connections]
         elif winner.type == LINEAR_DAMPING:
             changes = np.zeros(model.n_dofs) if damping_changes is None else damping_changes.copy()
             changes[winner.mode] += float(fit.values[0])
             damping_changes = changes
         else:
             parameters = {**winner.parameters, **dict(zip(keys, (float(v) for v in fit.values)))}
-            element_table = {"type": winner.spec.element_type, "dofs": winner.dofs, **winner.fixed}
+            values = {key: [value] if key == "coefficients" else value for key, value in parameters.items()}
+            element_tables = [{"type": winner.spec.element_type, "dofs": labels, **winner.fixed, **values}
+                              for labels in winner.connections]
             effect["element_type"] = winner.spec.element_type
-            for key, value in parameters.items():
-                element_table[key] = [value] if key == "coefficients" else value
     comment = (f"Updated by torchnnm diagnose from {model_path.name} and {campaign_path.name}.\n"
-               f"Effect: {effect['type']} at {effect['dofs']} ({decision}).")
-    write_updated_model(model_path, out / "model_updated.toml", model, element=element_table,
+               f"Effect: {effect['type']} at {effect.get('connections', effect['dofs'])} ({decision}).")
+    write_updated_model(model_path, out / "model_updated.toml", model, elements=element_tables,
                         stiffness_changes=stiffness_changes, damping_changes=damping_changes, comment=comment)
 
     # 4. Show
@@ -219,7 +230,8 @@ def diagnose(
         "discrepancies": [{k: v for k, v in d.items() if k != "amplitude"} for d in discrepancies],
         "effect": effect,
         "candidates": [
-            {"type": h.type, "dofs": h.dofs, "score": h.score, "bic": h.bic, "delta_bic": h.bic - winner.bic,
+            {"type": h.type, "dofs": h.dofs, **({"connections": h.connections} if len(h.connections) > 1 else {}),
+             "score": h.score, "bic": h.bic, "delta_bic": h.bic - winner.bic,
              "rss_reduction": h.rss_reduction, "with_linear_background": h.with_background,
              "parameters": {(h.spec.report_name(k) if h.spec else k): v for k, v in h.parameters.items()},
              **({"mode": h.mode + 1} if h.mode is not None else {})}
@@ -248,8 +260,7 @@ def diagnose(
         "model": str(model_path), "campaign": str(campaign_path),
         "seconds": time.perf_counter() - started,
     }
-    report["backbone"] = show_backbone(model, updated, effect, affected_band(report["bands"]), discrepancies, runs,
-                                       config.backbone)
+    report["backbone"] = show_backbone(model, updated, effect, report["bands"], discrepancies, runs, config.backbone)
     say("show", f"backbone: {report['backbone']['status']} ({report['backbone']['note']})")
     write_report(out, report, runs, before, after, model, updated)
     report["seconds"] = time.perf_counter() - started
