@@ -11,7 +11,7 @@ import torch
 from torchnnm.elements import CubicSpring
 from torchnnm.gvt import Channel, stepped_sine
 from torchnnm.io import ModelFileError
-from torchnnm.modal_model import load_modal_model, modal_model
+from torchnnm.modal_model import load_modal_model, modal_model, well_conditioned_dofs
 from torchnnm.model import ModelError, StructuralModel
 
 MASS = np.array([[2.0, 0.3], [0.3, 1.0]])
@@ -75,3 +75,22 @@ def test_toml_form(tmp_path):
     path.write_text(path.read_text().replace("damping = 0.02", "damping = [0.1, 0.2, 0.3]"))
     with pytest.raises(ModelFileError, match=r"\[modal_model\].damping"):
         load_modal_model(path)
+
+
+def test_well_conditioned_dofs_keep_the_required_rows_and_beat_random_choices():
+    """Greedy pivoted Gram-Schmidt: required rows first, a square selection far better conditioned
+    than random selections of the same size (the rows of a smooth mode set are nearly collinear
+    next to each other)."""
+    x = np.linspace(0.0, 1.0, 200)
+    shapes = np.stack([np.sin((k + 1) * np.pi * x) for k in range(8)], axis=1)  # (200, 8) string modes
+    chosen = well_conditioned_dofs(shapes, 8, required=[3, 100])
+    assert chosen[:2] == [3, 100] and len(set(chosen)) == 8
+    condition = np.linalg.cond(shapes[chosen])
+    rng = np.random.default_rng(0)
+    random = [np.linalg.cond(shapes[rng.choice(200, 8, replace=False)]) for _ in range(50)]
+    assert condition < np.median(random)
+    assert condition < 10.0
+    with pytest.raises(ValueError, match="count"):
+        well_conditioned_dofs(shapes, 9)
+    with pytest.raises(ValueError, match="linearly dependent"):
+        well_conditioned_dofs(np.ones((4, 2)), 2, required=[0, 1])

@@ -135,3 +135,40 @@ def load_modal_model(path: str | Path) -> StructuralModel:
         if str(err).startswith("dof_labels"):
             key = "dofs"
         raise ModelFileError(path, f"[modal_model].{key}", str(err)) from None
+
+
+def well_conditioned_dofs(
+    shapes: np.ndarray, count: int, *, required: Sequence[int] = (), candidates: Sequence[int] | None = None,
+) -> list[int]:
+    """Row indices of ``shapes`` (N, m) at which a modal model of the m modes is well conditioned.
+
+    Greedy pivoted Gram-Schmidt on the rows (sensor placement by QR column pivoting of ``shapes'``):
+    starting from ``required``, each step adds the candidate row with the largest component outside
+    the span of the rows chosen so far, until ``count`` rows are chosen (``count = m`` for
+    :func:`modal_model`). ``candidates`` defaults to every row.
+    """
+    shapes = np.asarray(shapes, dtype=float)
+    n_rows, n_modes = shapes.shape
+    pool = list(range(n_rows)) if candidates is None else [int(c) for c in candidates]
+    if not len(required) <= count <= min(n_modes, len(set(pool) | set(required))):
+        raise ValueError(f"count must be between len(required) = {len(required)} and min(modes, rows) = "
+                         f"{min(n_modes, len(set(pool) | set(required)))}, got {count}")
+    chosen: list[int] = []
+    basis = np.zeros((0, n_modes))
+
+    def add(row: int) -> None:
+        nonlocal basis
+        residual = shapes[row] - (shapes[row] @ basis.T) @ basis
+        norm = np.linalg.norm(residual)
+        if norm <= 1e-12 * max(np.linalg.norm(shapes[row]), 1e-300):
+            raise ValueError(f"row {row} is linearly dependent on the rows chosen before it")
+        basis = np.vstack([basis, residual / norm])
+        chosen.append(row)
+
+    for row in required:
+        add(int(row))
+    while len(chosen) < count:
+        remaining = [r for r in pool if r not in chosen]
+        residual = shapes[remaining] - (shapes[remaining] @ basis.T) @ basis
+        add(remaining[int(np.argmax(np.linalg.norm(residual, axis=1)))])
+    return chosen

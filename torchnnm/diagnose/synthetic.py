@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -83,33 +84,66 @@ def _modal_damping(mass: np.ndarray, stiffness: np.ndarray, ratios: np.ndarray) 
     return 0.5 * (damping + damping.T)
 
 
-def _sweep(t: torch.Tensor) -> torch.Tensor:
-    f0, f1, rate = SWEEP
+def sweep_signal(t: torch.Tensor, sweep: tuple[float, float, float] = SWEEP) -> torch.Tensor:
+    """Unit linear up-sweep ``sin(2 pi (f0 t + rate t^2 / 2))`` of ``sweep = (f0, f1, rate)`` [Hz, Hz, Hz/s].
+
+    A raised-cosine fade-out over the last second stops it smoothly at ``f1``; zero afterwards.
+    """
+    f0, f1, rate = sweep
     duration = (f1 - f0) / rate
     signal = torch.sin(2.0 * math.pi * (f0 * t + 0.5 * rate * t * t))
-    # Raised-cosine fade-out over the last second so the sweep stops smoothly.
     fade = torch.clamp((duration - t) / 1.0, 0.0, 1.0)
     return signal * (0.5 - 0.5 * torch.cos(math.pi * fade))
 
 
-def _simulate(model: StructuralModel, levels) -> torch.Tensor:
-    """Accelerations and force ``(n_levels, 1 + n, T)`` of the sweep campaign (no noise)."""
+def simulate_sweep(
+    model: StructuralModel, levels: Sequence[float], *, excitation: int = 0,
+    sweep: tuple[float, float, float] = SWEEP, tail: float = TAIL, sample_rate: float = SAMPLE_RATE,
+    substeps: int = SUBSTEPS,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Swept-sine runs from rest, one per force level [N] at DOF index ``excitation`` (no noise).
+
+    Returns the force at ``excitation`` and the accelerations of every DOF, ``(n_levels, 1 + n, T)``
+    [N, m/s^2], and the states ``(T, n_levels, 2n)`` [m, m/s]; ``T`` covers the sweep and ``tail`` [s].
+    """
     n = model.n_dofs
-    duration = (SWEEP[1] - SWEEP[0]) / SWEEP[2] + TAIL
-    n_samples = int(round(duration * SAMPLE_RATE)) + 1
+    duration = (sweep[1] - sweep[0]) / sweep[2] + tail
+    n_samples = int(round(duration * sample_rate)) + 1
     amplitudes = torch.as_tensor(levels, dtype=torch.float64)
     pattern = torch.zeros(n, dtype=torch.float64)
-    pattern[0] = 1.0
+    pattern[excitation] = 1.0
 
     def force(t: torch.Tensor) -> torch.Tensor:
-        return torch.outer(_sweep(t), amplitudes).unsqueeze(-1) * pattern
+        return torch.outer(sweep_signal(t, sweep), amplitudes).unsqueeze(-1) * pattern
 
     with torch.no_grad():
         z0 = torch.zeros(len(levels), 2 * n, dtype=torch.float64)
-        states = integrate_sampled(model, force, z0, n_samples=n_samples, sample_rate=SAMPLE_RATE, substeps=SUBSTEPS)
-        forces = force(torch.arange(n_samples, dtype=torch.float64) / SAMPLE_RATE)
+        states = integrate_sampled(model, force, z0, n_samples=n_samples, sample_rate=sample_rate, substeps=substeps)
+        forces = force(torch.arange(n_samples, dtype=torch.float64) / sample_rate)
         accel = model.forced_vector_field(states, forces)[..., n:]
-    return torch.cat([forces[..., :1], accel], dim=-1).permute(1, 2, 0), states
+    return torch.cat([forces[..., excitation:excitation + 1], accel], dim=-1).permute(1, 2, 0), states
+
+
+def write_sweep_campaign(
+    path: Path, name: str, data: np.ndarray, labels: Sequence[str], excitation: int, levels: Sequence[float],
+    uses: Sequence[str], *, sample_rate: float = SAMPLE_RATE, noise: float = 0.01, seed: int = 0,
+) -> Path:
+    """Write ``data`` ``(n_levels, 1 + n, T)`` of :func:`simulate_sweep` as a campaign with UFF runs.
+
+    Seeded Gaussian noise of ``noise`` times each channel's RMS is added; ``uses`` gives each
+    level's ``use``; ``excitation`` is the index in ``labels`` of the force channel.
+    """
+    rng = np.random.default_rng(seed)
+    rms = np.sqrt(np.mean(data**2, axis=-1, keepdims=True))
+    data = data + noise * rms * rng.standard_normal(data.shape)
+    channels = (Channel(labels[excitation], "force"),) + tuple(Channel(label, "acceleration") for label in labels)
+    runs = tuple(
+        Run(f"sweep_level{i + 1}.uff", "swept_sine", f"{level:.4g} N", TimeHistory(sample_rate, channels, data[i]),
+            use=use)
+        for i, (level, use) in enumerate(zip(levels, uses))
+    )
+    write_campaign(path, Campaign(name, runs))
+    return path
 
 
 def _element(model: StructuralModel, type_name: str, table: dict[str, Any]):
@@ -150,7 +184,7 @@ def draw_case(
         true_ratios[mode] += float(rng.uniform(0.015, 0.03))
         truth = HiddenEffect(kind, (), {"dzeta": true_ratios[mode] - DAMPING_RATIO}, mode=mode)
     elif kind != NONE:
-        _, states = _simulate(linear, [LEVELS[-1]])
+        _, states = simulate_sweep(linear, [LEVELS[-1]])
         b = np.zeros(len(LABELS))
         b[LABELS.index(labels[0])] = 1.0
         if len(labels) == 2:
@@ -180,19 +214,9 @@ def draw_case(
         truth = HiddenEffect(kind, labels, table)
     truth_model = StructuralModel(mass, true_stiffness, elements, dof_labels=LABELS,
                                   damping=_modal_damping(mass, true_stiffness, true_ratios))
-    data, _ = _simulate(truth_model, list(LEVELS))
-    data = data.numpy()
-    noise_rng = np.random.default_rng(10_000 + seed)
-    rms = np.sqrt(np.mean(data**2, axis=-1, keepdims=True))
-    data = data + noise * rms * noise_rng.standard_normal(data.shape)
-    channels = (Channel(LABELS[0], "force"),) + tuple(Channel(label, "acceleration") for label in LABELS)
-    runs = tuple(
-        Run(f"sweep_level{i + 1}.uff", "swept_sine", f"{level:g} N", TimeHistory(SAMPLE_RATE, channels, data[i]),
-            use=use)
-        for i, (level, use) in enumerate(zip(LEVELS, USES))
-    )
-    campaign_path = folder / "campaign.toml"
-    write_campaign(campaign_path, Campaign(f"hidden-effect-seed{seed}", runs))
+    data, _ = simulate_sweep(truth_model, list(LEVELS))
+    campaign_path = write_sweep_campaign(folder / "campaign.toml", f"hidden-effect-seed{seed}", data.numpy(), LABELS, 0,
+                                         LEVELS, USES, noise=noise, seed=10_000 + seed)
     errors = tuple(float(e) for e in rng.normal(0.0, linear_error, len(SPRINGS))) if linear_error else (0.0,) * len(SPRINGS)
     nominal = stiffness_matrix([(labels, k * (1.0 + e)) for (labels, k), e in zip(SPRINGS, errors)])
     lines = _table("[model]", {"name": "chain4", "mass": mass.tolist(), "stiffness": nominal.tolist(),
