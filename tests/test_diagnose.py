@@ -17,7 +17,7 @@ import scipy.linalg
 import torch
 
 from torchnnm.diagnose import EFFECT_TYPES, DiagnoseConfig, candidate_specs, diagnose
-from torchnnm.diagnose.command import add_parser, run
+from torchnnm.diagnose.command import add_parser, parse_location, run
 from torchnnm.diagnose.fit import _evaluate
 from torchnnm.diagnose.measurements import band_limit, prepare_runs, split_uses
 from torchnnm.diagnose.simulate import SimulationConfig, simulate_runs, weighted_residuals, with_elements
@@ -217,6 +217,8 @@ def test_a_group_location_shares_one_parameter_over_its_connections():
     group = Location.parse([("1:1", "2:1"), ("3:1", "4:1")])
     assert [m.labels for m in group.members] == [("1:1", "2:1"), ("3:1", "4:1")] and group.name == "1:1-2:1+3:1-4:1"
     assert Location.parse(("2:1",)).members == (Location(("2:1",)),)
+    assert Location.parse(parse_location("1:1,2:1; 3:1,4:1")) == group
+    assert parse_location("4:1") == ("4:1",)
     model = StructuralModel(np.diag(MASSES), stiffness_matrix(SPRINGS), dof_labels=LABELS)
     spec = next(s for s in candidate_specs() if s.effect == "cubic_stiffness")
     k3 = torch.tensor(2.0e5, dtype=torch.float64)

@@ -25,9 +25,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--substeps", type=int, default=2, help="RK4 steps per sample interval (default 2)")
     parser.add_argument("--transient", type=float, default=0.0,
                         help="seconds at the start of each run left out of the comparison (default 0)")
-    parser.add_argument("--location", action="append", metavar="DOF[,DOF]",
-                        help="candidate location, one DOF label (to ground) or two comma-separated; repeatable "
-                             "(default: every connection of the stiffness matrix)")
+    parser.add_argument("--location", action="append", metavar="DOF[,DOF][;DOF[,DOF]...]",
+                        help="candidate location, one DOF label (to ground) or two comma-separated; several "
+                             "such connections separated by ';' are a group of identical joints sharing one "
+                             "effect; repeatable (default: every connection of the stiffness matrix)")
     parser.add_argument("--min-improvement", type=float, default=0.01,
                         help="smallest equation-error reduction for an effect to be added (default 0.01)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -35,11 +36,15 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     return parser
 
 
+def parse_location(text: str) -> tuple:
+    """``"a,b"`` -> ``("a", "b")``; ``"a,b;c,d"`` (a group) -> ``(("a", "b"), ("c", "d"))``."""
+    members = [tuple(part.strip() for part in member.split(",")) for member in text.split(";")]
+    return members[0] if len(members) == 1 else tuple(members)
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the diagnosis for parsed ``args``; returns the exit status (2 for invalid input)."""
-    locations = None
-    if args.location:
-        locations = tuple(tuple(part.strip() for part in item.split(",")) for item in args.location)
+    locations = tuple(parse_location(item) for item in args.location) if args.location else None
     try:
         config = DiagnoseConfig(
             band=None if args.band is None else (args.band[0], args.band[1]), substeps=args.substeps,
