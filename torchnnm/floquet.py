@@ -99,10 +99,12 @@ def floquet_analysis(
         flow_direction = model.vector_field(z0)
     trivial_basis = torch.stack([flow_direction, family_direction], dim=1)
     trivial_basis, _ = torch.linalg.qr(trivial_basis)
-    constraints = (symplectic_form(model) @ trivial_basis).T
-    _, _, vh = torch.linalg.svd(constraints, full_matrices=True)
-    complement = vh[2:].T
-    reduced = complement.T @ monodromy @ complement
+    # W is the orthogonal complement of J V: with the Householder QR  J V = Q R, the last 2n - 2
+    # columns of Q span W, and Q' Phi Q is two reflections applied on each side (O(n^2))
+    reflectors, factors = torch.geqrf(symplectic_form(model) @ trivial_basis)
+    rotated = torch.ormqr(reflectors, factors, monodromy, left=True, transpose=True)
+    rotated = torch.ormqr(reflectors, factors, rotated, left=False, transpose=False)
+    reduced = rotated[2:, 2:]
     block = trivial_basis.T @ monodromy @ trivial_basis
     drift = max(abs(float(torch.trace(block)) / 2.0 - 1.0), abs(float(torch.linalg.det(block)) - 1.0))
     multipliers = np.linalg.eigvals(reduced.numpy())
