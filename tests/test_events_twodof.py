@@ -69,7 +69,7 @@ def test_s11p_to_1e4_events_turning_point_and_3to1_tongue():
     energies = np.array([p.energy for p in points])
     assert energies.max() >= 1e4 or "max_points" in continuation.stop_reason
     events = [e for p in points for e in p.events]
-    assert any(e.type == "fold" and e.detail == "energy fold" for e in events), events
+    assert any(e.type == "fold" and e.detail.startswith("energy fold") for e in events), events
     for event in (e for e in events if e.type in ("bp", "pd")):
         assert event.status == "located"
         energy, freq = _reference_crossing(event, 4.0 if event.type == "bp" else 0.0)

@@ -73,7 +73,8 @@ class ContinuationConfig:
     """Everything the controller needs besides the problem itself.
 
     floquet : multiplier classification tolerances;  detection : event detection / localisation
-    max_turn_deg : branch-jumping guard, largest angle between consecutive tangents [deg]
+    max_turn_deg : branch-jumping guard [deg]: largest angle between consecutive tangents; the
+        chord between the points may deviate from either tangent by half of it
     max_harmonic : largest ``k`` tested when looking for a minimal period ``T / k``
     harmonic_tol : relative distance ``|z(T/k) - z0| / |z0|`` below which ``T / k`` is a period
     """

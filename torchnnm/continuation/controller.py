@@ -144,6 +144,7 @@ class Continuation:
         y = scaling.to_scaled(point.z0, point.period)
         spent, rejected = 0, 0
         cos_limit = math.cos(math.radians(self.config.max_turn_deg))
+        cos_half_limit = math.cos(math.radians(self.config.max_turn_deg / 2))
         while True:
             step_length = ds * float(y.norm())
             z_guess, period_guess = scaling.from_scaled(y + step_length * point.tangent)
@@ -154,8 +155,13 @@ class Continuation:
             if result.converged:
                 tangent = self._tangent(result.evaluation, scaling, previous=point.tangent)
                 turn = float(tangent @ point.tangent)
-                if turn >= cos_limit:
-                    y_new = scaling.to_scaled(result.evaluation.z0, result.evaluation.period)
+                y_new = scaling.to_scaled(result.evaluation.z0, result.evaluation.period)
+                secant = (y_new - y) / (y_new - y).norm()
+                # on a smooth arc the chord deviates from each end tangent by half the turn; a
+                # corrector that lands on a neighbouring family shows a chord far off both
+                # (measured on S11+ at 1577 J: tangents 2 deg apart, chord 25 deg off)
+                chord = min(float(secant @ point.tangent), float(secant @ tangent))
+                if turn >= cos_limit and chord >= cos_half_limit:
                     arclength = point.arclength + float((y_new - y).norm())
                     new_point = self._point(result, point.index + 1, tangent, ds, arclength,
                                             spent, rejected, scaling)
@@ -168,8 +174,10 @@ class Continuation:
                     self.problem = problem
                     ds_next = next_step_size(ds, result.iterations, self.config.step)
                     return ContinuationState(new_point, ds_next, scaling)
-                message = (f"tangent turned by {math.degrees(math.acos(max(-1.0, turn))):.1f} deg "
-                           f"> max_turn_deg={self.config.max_turn_deg:g} (possible branch jump)")
+                message = (f"tangent turned by {math.degrees(math.acos(max(-1.0, turn))):.1f} deg and the "
+                           f"chord is {math.degrees(math.acos(max(-1.0, min(1.0, chord)))):.1f} deg off a "
+                           f"tangent (limits max_turn_deg={self.config.max_turn_deg:g} and half of it): "
+                           "possible branch jump")
             rejected += 1
             logger.info("step from point %d with ds=%.3g rejected: %s", point.index, ds, message)
             retry = retry_step_size(ds, self.config.step)
@@ -207,13 +215,23 @@ class Continuation:
     def _tangent(
         self, evaluation: ShootingEvaluation, scaling: UnknownScaling, previous: torch.Tensor | None
     ) -> torch.Tensor:
-        """Unit null vector of the augmented Jacobian (seed Eq. 8) in scaled unknowns."""
-        _, _, vh = torch.linalg.svd(scaled_jacobian(evaluation, scaling))
-        tangent = vh[-1]
-        if previous is not None:
-            orientation = float(tangent @ previous)
-        else:
+        """Unit null vector of the augmented Jacobian (seed Eq. 8) in scaled unknowns.
+
+        With a ``previous`` tangent it solves the bordered system ``[J; previous'] t = [0; 1]`` by
+        QR (full column rank away from branch points, where the null space is one-dimensional);
+        the first point takes the last right singular vector of ``J``.
+        """
+        jacobian = scaled_jacobian(evaluation, scaling)
+        if previous is None:
+            tangent = torch.linalg.svd(jacobian)[2][-1]
             orientation = self._energy_slope(evaluation.z0, tangent, scaling)
+        else:
+            bordered = torch.cat([jacobian, previous.unsqueeze(0)])
+            rhs = torch.zeros(bordered.shape[0], 1, dtype=bordered.dtype)
+            rhs[-1] = 1.0
+            tangent = torch.linalg.lstsq(bordered, rhs, driver="gels").solution.squeeze(-1)
+            tangent = tangent / tangent.norm()
+            orientation = float(tangent @ previous)
         return -tangent if orientation < 0 else tangent
 
     def _energy_slope(self, z0: torch.Tensor, tangent: torch.Tensor, scaling: UnknownScaling) -> float:
