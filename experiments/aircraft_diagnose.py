@@ -6,7 +6,7 @@ springs (k3 = -1e13 N/m^3) and the 30-mode modal models of it (truth with the sp
 without; see torchnnm/diagnose/aircraft_case.py for why this truncation), simulates a five-level
 swept-sine campaign from the truth, runs ``diagnose`` on the nominal model and draws the NNM backbone
 of the tank-loading symmetric wing-torsion mode of the truth, the updated and the nominal model
-against the measured points. Writes ``DIR/case/`` (model files, campaign), ``DIR/diagnosis/``
+and of the 348-DOF aircraft itself (what the truncation leaves out) against the measured points. Writes ``DIR/case/`` (model files, campaign), ``DIR/diagnosis/``
 (report.md/json, model_updated.toml, figures), ``DIR/torsion_backbone.png`` and
 ``DIR/aircraft_diagnose.json`` (the numbers of the note).
 
@@ -43,7 +43,7 @@ def shift_error(truth: BackboneCurve, model: BackboneCurve, f0: float) -> float:
 
 def plot(path: Path, curves: dict[str, BackboneCurve], measured: list[dict], title: str, xlabel: str) -> None:
     figure, ax = plt.subplots(figsize=(6.5, 4.2))
-    for (label, curve), style in zip(curves.items(), ("k-", "C1--", "C0:")):
+    for (label, curve), style in zip(curves.items(), ("k-", "C1--", "C0:", "C2-.")):
         ax.plot(curve.amplitude * 1e3, curve.freq_hz, style, label=label)
     for use, marker in (("estimation", "ko"), ("validation", "ks")):
         points = [p for p in measured if p["use"] == use]
@@ -85,6 +85,10 @@ def main() -> None:
               for name, model in (("truth (4 hidden tank springs)", case.truth), ("updated model", updated),
                                   ("nominal model", nominal))}
     truth, model = curves["truth (4 hidden tank springs)"], curves["updated model"]
+    # The 348-DOF Craig-Bampton aircraft itself: what the 30-mode truncation of the truth leaves out.
+    aircraft = load_model(case.aircraft_path)
+    full = backbone_curve(aircraft, case.torsion_mode, Location(case.connections[0]).vector(aircraft), amplitude)
+    curves["348-DOF aircraft (4 tank springs)"] = full
     plot(args.out / "torsion_backbone.png", curves, measured,
          f"wing torsion (mode {case.torsion_mode}): NNM backbones",
          f"amplitude at {'-'.join(case.connections[0])} [mm]")
@@ -99,6 +103,9 @@ def main() -> None:
             "amplitude_max_m": amplitude,
             "truth_shift_rel": float(truth.freq_hz[-1] / f0 - 1), "truth_amplitude_m": float(truth.amplitude[-1]),
             "updated_shift_error_rel": shift_error(truth, model, f0),
+            "truncation_shift_error_rel": shift_error(full, truth, f0),
+            "updated_vs_348_dof_shift_error_rel": shift_error(full, model, f0),
+            "full_shift_rel": float(full.freq_hz[-1] / f0 - 1), "full_seconds": full.seconds,
             **{name: curve.as_dict() for name, curve in curves.items()},
         },
         "seconds": {"case": built, "diagnose": diagnosed, "total": time.perf_counter() - began},
@@ -110,7 +117,9 @@ def main() -> None:
     print(f"gap {report['gap_before']:.4f} -> {report['gap_after']:.4f}; validation "
           f"{report['validation']['gap_before']:.4f} -> {report['validation']['gap_after']:.4f}")
     print(f"wing-torsion backbone to {truth.amplitude[-1]:.3g} m: truth shift {truth.freq_hz[-1] / f0 - 1:+.4%}, "
-          f"updated model's shift error {summary['torsion_backbone']['updated_shift_error_rel']:.2%} of it")
+          f"updated model's shift error {summary['torsion_backbone']['updated_shift_error_rel']:.2%} of it; "
+          f"348-DOF aircraft shift {full.freq_hz[-1] / f0 - 1:+.4%}, 30-mode truth's error "
+          f"{summary['torsion_backbone']['truncation_shift_error_rel']:.2%} of it ({full.seconds:.0f} s)")
     print(f"wrote {args.out / 'aircraft_diagnose.json'}, {args.out / 'torsion_backbone.png'}, "
           f"{args.out / 'diagnosis' / 'report.md'} ({time.perf_counter() - began:.0f} s)")
 

@@ -60,6 +60,14 @@ def test_a_dissipative_effect_leaves_a_flat_backbone_at_the_linear_frequency():
     assert curve.amplitude == pytest.approx([0.0, 0.012])
 
 
+def test_a_direction_the_mode_does_not_deform_is_refused():
+    model = StructuralModel(np.eye(2), [[2.0, -1.0], [-1.0, 2.0]], [CubicSpring(2, [0, 1], 1.0)])
+    with pytest.raises(ValueError, match="does not deform"):
+        backbone_curve(model, 1, np.array([1.0, -1.0]), 0.1)  # mode 1 moves both DOFs alike
+    with pytest.raises(ValueError, match="amplitude_max"):
+        backbone_curve(model, 2, np.array([1.0, -1.0]), 0.0)
+
+
 @pytest.mark.parametrize("field, value", [("margin", 0.5), ("start_fraction", 1.5), ("freq_ratio", 1.0),
                                           ("max_points", 1)])
 def test_bad_backbone_options_name_the_option(field, value):

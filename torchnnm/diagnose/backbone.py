@@ -137,6 +137,10 @@ def backbone_curve(
     modes = conservative.linear_modes()
     omega = float(modes.omega[mode - 1])
     coupling = float(modes.shapes[:, mode - 1] @ direction)
+    if not amplitude_max > 0:
+        raise ValueError(f"amplitude_max must be positive [m], got {amplitude_max}")
+    if abs(coupling) <= 1e-9 * float(np.abs(modes.shapes[:, mode - 1]).max()) * float(np.abs(direction).max()):
+        raise ValueError(f"mode {mode} does not deform the given direction (b' phi = {coupling:.3g})")
     target = config.margin * amplitude_max
     if not conservative.elements:
         flat = np.array([modes.freq_hz[mode - 1]] * 2)
@@ -224,7 +228,8 @@ def show_backbone(
     if not measured:
         return _skipped(f"no measured response at {list(location.labels)} to compare with", **common)
     direction = location.vector(updated)
-    if abs(float(updated.linear_modes().shapes[:, mode - 1] @ direction)) < 1e-9:
+    shape = updated.linear_modes().shapes[:, mode - 1]
+    if abs(float(shape @ direction)) <= 1e-9 * float(np.abs(shape).max()):
         return _skipped(f"mode {mode} does not deform {'-'.join(location.labels)}", **common)
     amplitude_max = max(p["amplitude_m"] for p in measured)
     nominal_curve = backbone_curve(model, mode, direction, amplitude_max, config)
