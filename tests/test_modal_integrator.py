@@ -163,3 +163,13 @@ def test_continuation_with_the_modal_integrator_matches_torchdiffeq():
     assert inside.sum() >= 4
     assert modal.freq_hz[-1] > 1.02 * modal.freq_hz[0]  # the branch really went nonlinear
     assert relative.max() < 2e-5  # second order: ~1e-5 at 256 steps, ~1e-6 at 1024
+
+
+def test_any_tangent_batch_is_the_monodromy_applied_to_it(chain, orbit):
+    """The identity batch takes a shortcut into modal coordinates; other batches must agree."""
+    z0, period, _ = orbit
+    integrator = ModalSplittingIntegrator(steps_per_period=64, cutoff_hz=0.5)
+    rows = integrator.propagate(chain, z0, period, tangents=torch.eye(6, dtype=F64)).tangents
+    batch = torch.randn(3, 6, generator=torch.Generator().manual_seed(2), dtype=F64)
+    images = integrator.propagate(chain, z0, period, tangents=batch).tangents
+    torch.testing.assert_close(images, batch @ rows, rtol=1e-12, atol=1e-12)

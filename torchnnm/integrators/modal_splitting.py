@@ -192,6 +192,17 @@ class _Kick:
         return dd
 
 
+def _modal_tangents(tangents: torch.Tensor, to_modal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Modal ``dq, dp`` ``(m, n)`` of physical tangents ``(m, 2n)``; for the identity (the
+    monodromy's batch) they are ``to_modal`` itself, which saves two ``(2n, n, n)`` products."""
+    n = to_modal.shape[0]
+    if tangents.shape == (2 * n, 2 * n) and torch.equal(tangents, torch.eye(2 * n, dtype=tangents.dtype)):
+        zeros = torch.zeros_like(to_modal)
+        return torch.cat([to_modal, zeros]), torch.cat([zeros, to_modal])
+    dx, dv = tangents.split(n, dim=-1)
+    return dx @ to_modal, dv @ to_modal
+
+
 def _rotations(omega: torch.Tensor, times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """:func:`_rotation` at several ``times`` ``(k,)`` [s]: three ``(k, n)`` arrays."""
     phase = times.unsqueeze(-1) * omega
@@ -312,8 +323,7 @@ class ModalSplittingIntegrator(AbstractIntegrator):
             q, p = x0 @ data.to_modal, v0 @ data.to_modal
             dq = dp = None
             if with_tangents:
-                dx, dv = tangents.split(n, dim=-1)
-                dq, dp = dx @ data.to_modal, dv @ data.to_modal
+                dq, dp = _modal_tangents(tangents, data.to_modal)
             if kick.condensed:
                 # the condensed modes start with their free part: remove the quasi-static one
                 force, stiffness = kick.law(q @ kick.coupling.T, with_stiffness=with_tangents)
