@@ -255,7 +255,7 @@ def diagnose(
         "analysis_band_hz": list(sim_config.band),
         "fit": None if fit is None else {"status": fit.status, "message": fit.message, "iterations": fit.iterations,
                                          "estimation_gap_per_iteration": fit.gaps,
-                                         "method": "Levenberg-Marquardt, forward-mode AD through RK4; "
+                                         "method": "Levenberg-Marquardt, forward-difference Jacobian through RK4; "
                                                    "Gauss-Newton covariance"},
         "model": str(model_path), "campaign": str(campaign_path),
         "seconds": time.perf_counter() - started,
