@@ -173,3 +173,19 @@ def test_any_tangent_batch_is_the_monodromy_applied_to_it(chain, orbit):
     batch = torch.randn(3, 6, generator=torch.Generator().manual_seed(2), dtype=F64)
     images = integrator.propagate(chain, z0, period, tangents=batch).tangents
     torch.testing.assert_close(images, batch @ rows, rtol=1e-12, atol=1e-12)
+
+
+def test_mixed_element_classes_are_evaluated_per_class():
+    """Cubic springs go through one stacked law, other classes element by element, same result."""
+    from torchnnm.elements import PolynomialSpring
+
+    mass = torch.diag(torch.tensor([1.0, 2.0, 1.5], dtype=F64))
+    stiffness = torch.tensor([[3.0, -1.0, 0.0], [-1.0, 2.5, -1.2], [0.0, -1.2, 40.0]], dtype=F64)
+    mixed = StructuralModel(mass, stiffness, [CubicSpring(3, [0, 1], 2.0), PolynomialSpring(3, [1], [2, 3], [0.3, 0.7]),
+                                              CubicSpring(3, [2], -0.5)])
+    z0 = torch.tensor([0.3, 0.1, -0.05, 0.0, -0.2, 0.1], dtype=F64)
+    period = 2 * math.pi / mixed.linear_modes().omega[0]
+    split = ModalSplittingIntegrator(steps_per_period=2048).propagate(mixed, z0, period)
+    reference = TorchdiffeqIntegrator(rtol=1e-11, atol=1e-11).propagate(mixed, z0, period)
+    error = (split.states[-1] - reference.states[-1]).abs().max().item()
+    assert error < 2e-5 * reference.states[-1].abs().max().item()

@@ -123,6 +123,17 @@ class ConnectionElement(AbstractElement):
     def law_potential(self, d: torch.Tensor) -> torch.Tensor:
         """Scalar potential [J] of the conservative part of ``law`` at deformation ``d``."""
 
+    @classmethod
+    def stacked_law(
+        cls, elements: Sequence[ConnectionElement], d: torch.Tensor, d_dot: torch.Tensor
+    ) -> torch.Tensor:
+        """Laws of several elements of this class at once: ``d``, ``d_dot`` ``(..., k)`` -> ``(..., k)``.
+
+        The default calls each element; a class whose law is elementwise in its parameters
+        overrides it with one tensor expression (integrators call this every step).
+        """
+        return torch.stack([e.law(d[..., i], d_dot[..., i]) for i, e in enumerate(elements)], -1)
+
     def force(self, x: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
         scalar = self.law(self.deformation(x), self.deformation(v))
         return scalar.unsqueeze(-1) * self.localisation

@@ -33,6 +33,10 @@ class CubicSpring(ConnectionElement):
         return 0.25 * self.k3 * d**4
 
     @classmethod
+    def stacked_law(cls, elements: Sequence[CubicSpring], d: torch.Tensor, d_dot: torch.Tensor) -> torch.Tensor:
+        return d.new_tensor([e.k3 for e in elements]) * d**3
+
+    @classmethod
     def from_spec(
         cls, spec: Mapping[str, Any], resolve_dof: Callable[[str, str], int], n_dofs: int
     ) -> CubicSpring:

@@ -119,20 +119,34 @@ class _Kick:
         self.response = data.coupling * static / safe**2
         self.flexibility = self.response @ data.coupling.T  # G (m_e, m_e)
         self.evaluations = 0
+        # elements of one class are evaluated together: (class, column indices, elements)
+        kinds: dict[type, list[int]] = {}
+        for column, element in enumerate(data.elements):
+            kinds.setdefault(type(element), []).append(column)
+        self.groups = [(kind, columns, [data.elements[c] for c in columns]) for kind, columns in kinds.items()]
 
     def law(self, d: torch.Tensor, *, with_stiffness: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Element forces ``s(d)`` and, if asked, stiffnesses ``s'(d)``, each ``(..., m_e)``."""
-        elements = self.data.elements
-        if not elements:
+        if not self.data.elements:
             return torch.zeros_like(d), torch.zeros_like(d)
-        zero = torch.zeros_like(d[..., 0])
         if not with_stiffness:
-            return torch.stack([e.law(d[..., k], zero) for k, e in enumerate(elements)], -1), None
+            return self._forces(d), None
         with torch.enable_grad():
             d = d.detach().requires_grad_(True)
-            force = torch.stack([e.law(d[..., k], zero) for k, e in enumerate(elements)], -1)
+            force = self._forces(d)
             (stiffness,) = torch.autograd.grad(force.sum(), d)
         return force.detach(), stiffness
+
+    def _forces(self, d: torch.Tensor) -> torch.Tensor:
+        """``s(d)`` ``(..., m_e)``, one :meth:`~ConnectionElement.stacked_law` call per element class."""
+        rate = torch.zeros_like(d)
+        if len(self.groups) == 1:
+            ((kind, _, members),) = self.groups
+            return kind.stacked_law(members, d, rate)
+        force = torch.empty_like(d)
+        for kind, columns, members in self.groups:
+            force[..., columns] = kind.stacked_law(members, d[..., columns], rate[..., columns])
+        return force
 
     def deformation(self, reach: torch.Tensor, guess: torch.Tensor, *, with_stiffness: bool):
         """Solve ``d + G s(d) = reach`` (exactly ``d = reach`` without condensation); returns ``d``
