@@ -31,19 +31,41 @@ def _s11p(energy_max: float):
     return flow, list(continuation), continuation
 
 
-def _reference_crossing(event, target_trace: float) -> tuple[float, float]:
-    """Energy and frequency where the reference's trace(Phi) equals ``target_trace``."""
-    model = reference.read_model(example_path("twodof"))
-    guess = event.z0.numpy()
+def _reference_crossing(event, target_trace: float, before=None, after=None) -> tuple[float, float]:
+    """Energy and frequency where the reference's trace(Phi) equals ``target_trace``.
 
-    def trace_minus_target(energy: float) -> float:
-        orbit = reference.orbit_at_energy(model, guess, event.period, energy)
+    The reference orbit is found from the event's own state; or, when the branch points
+    ``before`` and ``after`` the event are given, followed from ``before`` towards ``after`` in 40
+    energy steps (each solve starting from the last), and the crossing is bracketed on that path.
+    At a branch point two families meet, and a guess from a point alone can land on the
+    bifurcating one (measured at S11+'s bp at 2730.8 J: from the neighbouring point's state the
+    solver reached the other family 0.05 % below the bp, with trace 3.989 instead of 4.006).
+    """
+    model = reference.read_model(example_path("twodof"))
+
+    def trace_minus_target(orbit) -> float:
         _, monodromy = reference.flow(model, orbit.z0, orbit.period, with_monodromy=True)
         return float(np.trace(monodromy)) - target_trace
 
-    energy = brentq(trace_minus_target, event.energy * 0.995, event.energy * 1.005, xtol=1e-9 * event.energy)
-    orbit = reference.orbit_at_energy(model, guess, event.period, energy)
-    return energy, orbit.freq_hz
+    guess = (event.z0.numpy(), event.period)
+    low, high = event.energy * 0.995, event.energy * 1.005
+    if before is not None:
+        previous = reference.orbit_at_energy(model, before.z0.numpy(), before.period, before.energy)
+        for energy in np.linspace(before.energy, after.energy, 41)[1:]:
+            orbit = reference.orbit_at_energy(model, previous.z0, previous.period, energy)
+            if np.sign(trace_minus_target(orbit)) != np.sign(trace_minus_target(previous)):
+                guess, low, high = (previous.z0, previous.period), *sorted((previous.energy, energy))
+                break
+            previous = orbit
+        else:
+            raise AssertionError(f"the reference trace does not reach {target_trace} between the points "
+                                 f"around the {event.type} at {event.energy:.6g} J")
+
+    def at(energy: float):
+        return reference.orbit_at_energy(model, *guess, energy)
+
+    energy = brentq(lambda e: trace_minus_target(at(e)), low, high, xtol=1e-9 * event.energy)
+    return energy, at(energy).freq_hz
 
 
 @pytest.fixture(scope="module")
@@ -70,9 +92,11 @@ def test_s11p_to_1e4_events_turning_point_and_3to1_tongue():
     assert energies.max() >= 1e4 or "max_points" in continuation.stop_reason
     events = [e for p in points for e in p.events]
     assert any(e.type == "fold" and e.detail.startswith("energy fold") for e in events), events
+    by_index = {p.index: p for p in points}
     for event in (e for e in events if e.type in ("bp", "pd")):
         assert event.status == "located"
-        energy, freq = _reference_crossing(event, 4.0 if event.type == "bp" else 0.0)
+        energy, freq = _reference_crossing(event, 4.0 if event.type == "bp" else 0.0,
+                                           by_index[event.after_point], by_index[event.after_point + 1])
         assert abs(event.energy - energy) / energy < 1e-4
         assert abs(event.freq_hz - freq) / freq < 1e-4
     # Along the tongue the third harmonic of x1 grows from nothing to dominant.
