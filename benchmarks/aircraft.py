@@ -14,9 +14,18 @@ Needs the model files written by ``experiments/aircraft_build.py``. Prints
 4. the backbone of the symmetric-wing-torsion NNM from low energy to the first 3:1 tongue,
    estimated where three times the NNM frequency meets the nearest higher linear mode,
 
-and as its last line ``backbone_s=<median> tongue_s=<median> dofs=<n>``. ``tongue_s`` is ``nan``:
-following the tongue needs the branch-switching machinery of issue 3, which this benchmark does
-not drive yet.
+5. the tongue: the branch switched at the located branch point nearest that frequency, followed
+   for ``--tongue-points`` points,
+
+and as its last line ``backbone_s=<median> tongue_s=<median> dofs=<n>`` (``tongue_s`` is ``nan``
+when no branch point was located).
+
+Trivial-multiplier drift. The splitting map is not time-shift invariant at 256 steps: the
+Craig-Bampton modes of 1-1.5 kHz are integrated with ``omega h`` up to 1.2, and the flow
+direction ``g(z0)`` is dominated by them, so the trivial pair drifts by 1e-3..2e-2 along the
+backbone (4x less at 512 steps) while the non-trivial multipliers agree between 256 and 512
+steps to 2e-6 (measured at 0.35 J). Detection therefore runs with ``--drift-tol 5e-2`` here instead
+of the default 1e-4.
 """
 from __future__ import annotations
 
@@ -30,14 +39,18 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from torchnnm.continuation import ContinuationConfig
+from torchnnm.continuation import Continuation, ContinuationConfig, linear_mode_start
 from torchnnm.continuation.config import StopConfig
 from torchnnm.elements import CubicSpring
+from torchnnm.floquet import FloquetConfig, floquet_analysis
+from torchnnm.flow import Flow
 from torchnnm.integrators import ModalSplittingIntegrator
 from torchnnm.integrators.base import state_scale
 from torchnnm.io import load_model
 from torchnnm.model import StructuralModel
-from torchnnm.nnm import compute_branch
+from torchnnm.newton import UnknownScaling, scaled_jacobian
+from torchnnm.shooting import ShootingProblem, VelocityPhase
+from torchnnm.tongues import follow_branch_points
 
 
 def median_time(function, repeats: int) -> float:
@@ -103,6 +116,9 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=256)
     parser.add_argument("--cutoff-hz", type=float, default=1500.0)
     parser.add_argument("--amplitude", type=float, default=1e-4, help="connection deformation [m]")
+    parser.add_argument("--drift-tol", type=float, default=5e-2,
+                        help="trivial-multiplier drift up to which events are detected (see docstring)")
+    parser.add_argument("--tongue-points", type=int, default=20, help="points followed along the tongue")
     args = parser.parse_args()
     torch.set_num_threads(1)
     if not args.model.is_file():
@@ -128,13 +144,18 @@ def main() -> None:
     eye = torch.eye(size, dtype=torch.float64)
     trajectory = median_time(lambda: integrator.propagate(model, z0, period), args.repeats)
     monodromy = median_time(lambda: integrator.propagate(model, z0, period, tangents=eye), args.repeats)
-    flow = integrator.propagate(model, z0, period, tangents=eye)
-    jacobian = flow.tangents.T - eye
-    algebra = median_time(lambda: torch.linalg.solve(jacobian, flow.states[-1] - z0), args.repeats)
-    floquet = median_time(lambda: torch.linalg.eigvals(jacobian + eye), args.repeats)
+    shooting = ShootingProblem(Flow(model, integrator), VelocityPhase(0, model.n_dofs))
+    evaluation = shooting.evaluate(z0, period)
+    scaling = UnknownScaling(state_scale(model, z0, period), period)
+    matrix = scaled_jacobian(evaluation, scaling)
+    bordered = torch.cat([matrix, torch.ones(1, size + 1, dtype=torch.float64) / math.sqrt(size + 1)])
+    rhs = torch.ones(size + 2, 1, dtype=torch.float64)
+    algebra = median_time(lambda: torch.linalg.lstsq(bordered, rhs, driver="gels"), args.repeats)
+    family = torch.ones(size, dtype=torch.float64)
+    floquet = median_time(lambda: floquet_analysis(model, z0, evaluation.flow.monodromy, family), args.repeats)
     print(f"cost breakdown (medians of {args.repeats}): trajectory {trajectory:.3f} s, "
-          f"monodromy ({size} tangents) {monodromy:.3f} s, Newton linear algebra {algebra:.3f} s, "
-          f"Floquet multipliers {floquet:.3f} s")
+          f"monodromy ({size} tangents) {monodromy:.3f} s, Newton linear algebra (QR least squares, "
+          f"{size + 2} x {size + 1}) {algebra:.3f} s, Floquet multipliers {floquet:.3f} s")
 
     for n_modes in (100, 250, 500):
         if 48 + n_modes > model.n_dofs:
@@ -154,14 +175,39 @@ def main() -> None:
     higher = modes_hz[(modes_hz > 2.5 * freq) & (modes_hz < 3 * freq)]
     tongue_hz = float(higher.max()) / 3 if len(higher) else 0.9 * freq
     print(f"first 3:1 tongue expected near {tongue_hz:.4f} Hz (mode at {3 * tongue_hz:.3f} Hz)")
-    config = ContinuationConfig(stop=StopConfig(freq_min_hz=tongue_hz, max_points=400))
-    backbone_times = []
+    config = ContinuationConfig(floquet=FloquetConfig(drift_tol=args.drift_tol),
+                                stop=StopConfig(freq_min_hz=tongue_hz, max_points=400))
+    start = linear_mode_start(model, mode)
+    problem = ShootingProblem(Flow(model, integrator), VelocityPhase(start.phase_dof, model.n_dofs))
+    backbone_times, tongue_times = [], []
     for _ in range(args.backbone_repeats):
-        result = compute_branch(model, mode=mode, config=config, integrator=integrator)
-        backbone_times.append(result.seconds)
-        print(result.summary())
+        began = time.perf_counter()
+        continuation = Continuation(problem, start.z0, start.period, config)
+        points = list(continuation)
+        backbone_times.append(time.perf_counter() - began)
+        print(f"backbone: {len(points)} points in {backbone_times[-1]:.1f} s, "
+              f"{points[0].freq_hz:.4f} -> {points[-1].freq_hz:.4f} Hz, "
+              f"{points[0].energy:.3g} -> {points[-1].energy:.3g} J; {continuation.stop_reason}")
+        events = [e for p in points for e in p.events]
+        for event in events:
+            print(f"  event {event.type} ({event.status}) at {event.energy:.5g} J, {event.freq_hz:.5f} Hz: "
+                  f"{event.detail}")
+        located = [e for e in events if e.type == "bp" and e.status == "located"]
+        if not located:
+            print("  no located branch point: no tongue to follow")
+            continue
+        event = min(located, key=lambda e: abs(e.freq_hz - tongue_hz))
+        began = time.perf_counter()
+        (switched,) = follow_branch_points(continuation, [event], config, max_points=args.tongue_points)
+        tongue_times.append(time.perf_counter() - began)
+        tongue = switched.points
+        print(f"tongue from the bp at {event.freq_hz:.5f} Hz: {len(tongue)} points in {tongue_times[-1]:.1f} s"
+              + (f", {tongue[0].energy:.3g} -> {tongue[-1].energy:.3g} J, "
+                 f"{tongue[0].freq_hz:.5f} -> {tongue[-1].freq_hz:.5f} Hz" if tongue else "")
+              + f"; {switched.stop_reason}")
     backbone = statistics.median(backbone_times)
-    print(f"backbone_s={backbone:.1f} tongue_s=nan dofs={model.n_dofs}")
+    tongue_s = statistics.median(tongue_times) if tongue_times else math.nan
+    print(f"backbone_s={backbone:.1f} tongue_s={tongue_s:.1f} dofs={model.n_dofs}")
 
 
 if __name__ == "__main__":
