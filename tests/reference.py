@@ -210,3 +210,45 @@ def orbit_at_energy(model: ReferenceModel, z0: np.ndarray, period: float, energy
     z_end, _ = flow(model, z, t, rtol=rtol)
     residual = float(np.linalg.norm(z_end - z) / np.linalg.norm(z))
     return ReferenceOrbit(z0=z, period=t, energy=model.energy(z), residual=residual)
+
+
+def orbit_at_period(model: ReferenceModel, z0: np.ndarray, period: float, *,
+                    rtol: float = 1e-12) -> ReferenceOrbit:
+    """Periodic orbit of the given ``period`` near the guess ``z0``.
+
+    Unknowns are ``z0`` only; the equations are periodicity and ``v_p(0) = 0`` on the DOF ``p`` of
+    largest ``|x0|``. The orbit is isolated wherever the period changes along the family, in
+    particular at an energy turning point, where :func:`orbit_at_energy` has no solution beyond it.
+    """
+    n = model.n
+    z0 = np.asarray(z0, dtype=float).copy()
+    phase_dof = int(np.argmax(np.abs(z0[:n])))
+    length = np.abs(z0[:n]).max()
+    scale = np.concatenate([np.full(n, length), np.full(n, length * 2.0 * np.pi / period)])
+
+    def residual_and_jacobian(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        z = u * scale
+        z_end, monodromy = flow(model, z, period, rtol=rtol, with_monodromy=True)
+        residual = np.concatenate([(z_end - z) / scale, [z[n + phase_dof] / scale[n]]])
+        jac = np.zeros((2 * n + 1, 2 * n))
+        jac[: 2 * n] = (monodromy - np.eye(2 * n)) / scale[:, None]
+        jac[2 * n, n + phase_dof] = 1.0 / scale[n]
+        return residual, jac * scale[None, :]
+
+    cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+
+    def cached(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        key = u.tobytes()
+        if key not in cache:
+            cache.clear()
+            cache[key] = residual_and_jacobian(u)
+        return cache[key]
+
+    solution = scipy.optimize.least_squares(
+        lambda u: cached(u)[0], z0 / scale, jac=lambda u: cached(u)[1], method="lm",
+        xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=50,
+    )
+    z = solution.x * scale
+    z_end, _ = flow(model, z, period, rtol=rtol)
+    residual = float(np.linalg.norm(z_end - z) / np.linalg.norm(z))
+    return ReferenceOrbit(z0=z, period=period, energy=model.energy(z), residual=residual)

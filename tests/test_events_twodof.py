@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.optimize import brentq
+from scipy.optimize import brentq, minimize_scalar
 
 import reference
 from torchnnm.continuation import Continuation, ContinuationConfig, StopConfig, linear_mode_start
@@ -68,6 +68,25 @@ def _reference_crossing(event, target_trace: float, before=None, after=None) -> 
     return energy, at(energy).freq_hz
 
 
+def _reference_energy_fold(event, before, after) -> tuple[float, float]:
+    """Energy and frequency of the extremum of the reference's energy over the period between the
+    branch points ``before`` and ``after`` (orbits at a given period stay isolated at a fold); a
+    maximum if the branch's turning point lies above both points."""
+    model = reference.read_model(example_path("twodof"))
+
+    def orbit(period: float):
+        weight = (period - before.period) / (after.period - before.period)
+        guess = (1 - weight) * before.z0.numpy() + weight * after.z0.numpy()
+        return reference.orbit_at_period(model, guess, period)
+
+    sign = -1.0 if event.energy > max(before.energy, after.energy) else 1.0
+    found = minimize_scalar(lambda period: sign * orbit(period).energy,
+                            bounds=sorted((before.period, after.period)), method="bounded",
+                            options={"xatol": 1e-12})
+    extremum = orbit(found.x)
+    return extremum.energy, 1.0 / extremum.period
+
+
 @pytest.fixture(scope="module")
 def s11p_to_60():
     return _s11p(60.0)
@@ -97,8 +116,13 @@ def test_s11p_to_1e4_events_turning_point_and_3to1_tongue():
         assert event.status == "located"
         energy, freq = _reference_crossing(event, 4.0 if event.type == "bp" else 0.0,
                                            by_index[event.after_point], by_index[event.after_point + 1])
-        assert abs(event.energy - energy) / energy < 1e-4
-        assert abs(event.freq_hz - freq) / freq < 1e-4
+        assert abs(event.energy - energy) / energy < 1e-4, (event, energy)
+        assert abs(event.freq_hz - freq) / freq < 1e-4, (event, freq)
+    energy_folds = [e for e in events if e.type == "fold" and e.detail.startswith("energy fold")]
+    for event in energy_folds:
+        energy, freq = _reference_energy_fold(event, by_index[event.after_point], by_index[event.after_point + 1])
+        assert abs(event.energy - energy) / energy < 1e-4, (event, energy)
+        assert abs(event.freq_hz - freq) / freq < 1e-4, (event, freq)
     # Along the tongue the third harmonic of x1 grows from nothing to dominant.
     ratios = []
     for point in points:
