@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import math
 import os
 import signal
@@ -87,6 +88,24 @@ def test_backbone_accepts_a_model_file(tmp_path, capsys):
     assert code == 0, capsys.readouterr().err
     assert _check_points_converged(out, 1e-6) >= 2
     assert (out / "fep.png").is_file()
+
+
+def test_backbone_with_the_modal_splitting_integrator_and_its_options(tmp_path, capsys):
+    """The integrator's options reach it, and its orbits are periodic for the independent flow to
+    the splitting's own accuracy (second order, 2048 steps: ~1e-6 of the state at this energy)."""
+    out = tmp_path / "split"
+    code = main(["backbone", "twodof", "--mode", "1", "--energy-max", "0.5", "--max-points", "4",
+                 "--integrator", "modal_splitting", "--steps-per-period", "2048", "--drift-tol", "1e-3",
+                 "--out", str(out), "--quiet"])
+    assert code == 0, capsys.readouterr().err
+    meta = json.loads((out / "run.json").read_text())
+    assert "steps_per_period=2048" in meta["integrator"] and "cutoff_hz=None" in meta["integrator"]
+    with np.load(out / "branch.npz") as archive:
+        z0, period = archive["z0"], archive["period"]
+    model = reference.read_model(example_path("twodof"))
+    for state, t in zip(z0, period):
+        end, _ = reference.flow(model, state, t, rtol=1e-11)
+        assert np.linalg.norm(end - state) / np.linalg.norm(state) < 1e-5
 
 
 @pytest.mark.parametrize(

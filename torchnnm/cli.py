@@ -28,6 +28,7 @@ from .diagnose import command as diagnose_command
 from .continuation import BranchPoint, ContinuationConfig, StepSizeConfig, StopConfig
 from .events import DetectionConfig
 from .examples import example_path, list_examples
+from .floquet import FloquetConfig
 from .experiment import load_experiment
 from .integrators import make_integrator
 from .io import ModelFileError, load_model
@@ -75,6 +76,12 @@ def _build_parser() -> argparse.ArgumentParser:
     backbone.add_argument("--method", default="dopri8", help="torchdiffeq method (dopri8, dopri5, rk4, ...)")
     backbone.add_argument("--rtol", type=_positive, default=1e-10,
                           help="integrator tolerance relative to the orbit size")
+    backbone.add_argument("--steps-per-period", type=int, default=256,
+                          help="modal_splitting: smallest number of steps per period")
+    backbone.add_argument("--cutoff-hz", type=_positive, default=None,
+                          help="modal_splitting: condense the modes above this frequency statically [Hz]")
+    backbone.add_argument("--drift-tol", type=_positive, default=1e-4,
+                          help="largest trivial-multiplier drift at which events are detected")
     backbone.add_argument("--threads", type=int, default=1, help="torch threads (1 is steadiest here)")
     backbone.add_argument("--quiet", action="store_true", help="no per-point progress lines")
     backbone.add_argument("--follow-tongues", action="store_true",
@@ -134,11 +141,16 @@ def _run_backbone(args: argparse.Namespace) -> int:
         stop=StopConfig(energy_max=args.energy_max, energy_min=args.energy_min,
                         freq_min_hz=args.freq_min, freq_max_hz=args.freq_max, max_points=args.max_points),
         max_turn_deg=args.max_turn,
+        floquet=FloquetConfig(drift_tol=args.drift_tol),
         detection=DetectionConfig(enabled=not args.no_detection),
     )
     if args.tongue_points < 1:
         raise ValueError(f"--tongue-points must be >= 1, got {args.tongue_points}")
-    options = {"method": args.method, "rtol": args.rtol, "atol": args.rtol} if args.integrator == "torchdiffeq" else {}
+    options: dict = {}
+    if args.integrator == "torchdiffeq":
+        options = {"method": args.method, "rtol": args.rtol, "atol": args.rtol}
+    elif args.integrator == "modal_splitting":
+        options = {"steps_per_period": args.steps_per_period, "cutoff_hz": args.cutoff_hz}
     integrator = make_integrator(args.integrator, **options)
     print(f"torchnnm backbone: model '{model.name}' ({model.n_dofs} DOFs), mode {args.mode}, "
           f"energy up to {args.energy_max:g} J -> {args.out}", flush=True)
