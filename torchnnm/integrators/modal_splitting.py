@@ -93,10 +93,16 @@ def _modal_data(model: StructuralModel) -> _ModalData:
 
 
 def _rotation(omega: torch.Tensor, step: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """``cos(w h)``, ``sin(w h) / w`` and ``w sin(w h)`` of the exact flow of ``q'' = -w^2 q``."""
-    phase = omega * step
+    """``cos(w h)``, ``sin(w h) / w`` and ``w sin(w h)`` ``(n,)`` of the exact flow of ``q'' = -w^2 q``."""
+    cos, sin_over, omega_sin = _rotations(omega, omega.new_tensor([step]))
+    return cos[0], sin_over[0], omega_sin[0]
+
+
+def _rotations(omega: torch.Tensor, times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`_rotation` at several ``times`` ``(k,)`` [s]: three ``(k, n)`` arrays."""
+    phase = times.unsqueeze(-1) * omega
     safe = torch.where(omega > 0, omega, torch.ones_like(omega))
-    sin_over = torch.where(omega > 0, torch.sin(phase) / safe, torch.full_like(omega, step))
+    sin_over = torch.where(omega > 0, torch.sin(phase) / safe, times.unsqueeze(-1).expand_as(phase))
     return torch.cos(phase), sin_over, omega * torch.sin(phase)
 
 
@@ -111,9 +117,8 @@ class _Kick:
         self.data = data
         static = ~dynamic
         self.condensed = bool(static.any())
-        self.coupling = data.coupling  # deformation per unit modal coordinate (m_e, n)
         # force on the dynamic modes per unit element force (m_e, n)
-        self.coupling_dynamic = self.coupling * dynamic
+        self.coupling_dynamic = data.coupling * dynamic
         # quasi-static response of the condensed modes per unit element force: q_s = -s @ response
         safe = torch.where(static, data.omega, torch.ones_like(data.omega))
         self.response = data.coupling * static / safe**2
@@ -192,7 +197,7 @@ class _Kick:
         """Modal force ``(..., n)`` (zero on condensed modes), the deformation ``d`` and the
         element forces and stiffnesses at it; ``q`` holds the free parts of condensed modes."""
         self.evaluations += 1
-        reach = q @ self.coupling.T
+        reach = q @ self.data.coupling.T
         d, force, stiffness = self.deformation(reach, reach if guess is None else guess,
                                                with_stiffness=with_stiffness)
         return force @ self.coupling_dynamic, d, force, stiffness
@@ -217,14 +222,6 @@ def _modal_tangents(tangents: torch.Tensor, to_modal: torch.Tensor) -> tuple[tor
     return dx @ to_modal, dv @ to_modal
 
 
-def _rotations(omega: torch.Tensor, times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """:func:`_rotation` at several ``times`` ``(k,)`` [s]: three ``(k, n)`` arrays."""
-    phase = times.unsqueeze(-1) * omega
-    safe = torch.where(omega > 0, omega, torch.ones_like(omega))
-    sin_over = torch.where(omega > 0, torch.sin(phase) / safe, times.unsqueeze(-1).expand_as(phase))
-    return torch.cos(phase), sin_over, omega * torch.sin(phase)
-
-
 def _propagate_tangents(
     kick: _Kick,
     omega: torch.Tensor,
@@ -245,7 +242,7 @@ def _propagate_tangents(
     of kicks starting from ``U_s``, ``U_s M_j`` for all of them is one product, the updates of earlier
     kicks of the block enter through the small ``G_i M_j``, and ``U_s`` is updated once at the end.
     """
-    coupling, dynamic = kick.coupling, kick.coupling_dynamic
+    coupling, dynamic = kick.data.coupling, kick.coupling_dynamic
     m, n = dq.shape
     m_e = coupling.shape[0]
     u = torch.cat([dq, dp], dim=-1)
@@ -340,10 +337,10 @@ class ModalSplittingIntegrator(AbstractIntegrator):
                 dq, dp = _modal_tangents(tangents, data.to_modal)
             if kick.condensed:
                 # the condensed modes start with their free part: remove the quasi-static one
-                force, stiffness = kick.law(q @ kick.coupling.T, with_stiffness=with_tangents)
+                force, stiffness = kick.law(q @ data.coupling.T, with_stiffness=with_tangents)
                 q = q + force @ kick.response
                 if with_tangents:
-                    dq = dq + ((dq @ kick.coupling.T) * stiffness) @ kick.response
+                    dq = dq + ((dq @ data.coupling.T) * stiffness) @ kick.response
             cos, sin_over, omega_sin = _rotation(data.omega, step)
             half = 0.5 * step
             modal_force, d, force, stiffness = kick(q, None, with_stiffness=with_tangents)
@@ -374,7 +371,7 @@ class ModalSplittingIntegrator(AbstractIntegrator):
                 dq, dp = _propagate_tangents(kick, data.omega, dq, dp, times, weights,
                                              torch.stack(stiffnesses))
                 if kick.condensed:
-                    dd = kick.tangent_deformation(dq @ kick.coupling.T, stiffness)
+                    dd = kick.tangent_deformation(dq @ data.coupling.T, stiffness)
                     dq = dq - (dd * stiffness) @ kick.response
                 images = torch.cat([dq @ data.shapes.T, dp @ data.shapes.T], dim=-1)
         return Propagation(torch.stack(outputs), images, kick.evaluations)
