@@ -160,6 +160,25 @@ def flow(model: ReferenceModel, z0: np.ndarray, period: float, *, rtol: float = 
     return end[:size], end[size:].reshape(size, size)
 
 
+def _levenberg_marquardt(residual_and_jacobian, u0: np.ndarray) -> np.ndarray:
+    """scipy's Levenberg-Marquardt at tight tolerances on a function returning the residual and
+    its Jacobian together (each evaluation integrates the monodromy, so it is computed once)."""
+    cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+
+    def cached(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        key = u.tobytes()
+        if key not in cache:
+            cache.clear()
+            cache[key] = residual_and_jacobian(u)
+        return cache[key]
+
+    solution = scipy.optimize.least_squares(
+        lambda u: cached(u)[0], u0, jac=lambda u: cached(u)[1], method="lm",
+        xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=50,
+    )
+    return solution.x
+
+
 def orbit_at_energy(model: ReferenceModel, z0: np.ndarray, period: float, energy: float | None = None,
                     *, rtol: float = 1e-12) -> ReferenceOrbit:
     """Periodic orbit at ``energy`` (default: the energy of ``z0``) near the guess ``(z0, period)``.
@@ -192,21 +211,7 @@ def orbit_at_energy(model: ReferenceModel, z0: np.ndarray, period: float, energy
         jac[2 * n + 1, : 2 * n] = model.energy_gradient(z) / energy
         return residual, jac * unknown_scale[None, :]
 
-    cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
-
-    def cached(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        key = u.tobytes()
-        if key not in cache:
-            cache.clear()
-            cache[key] = residual_and_jacobian(u)
-        return cache[key]
-
-    u0 = np.concatenate([z0, [period]]) / unknown_scale
-    solution = scipy.optimize.least_squares(
-        lambda u: cached(u)[0], u0, jac=lambda u: cached(u)[1], method="lm",
-        xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=50,
-    )
-    z, t = split(solution.x)
+    z, t = split(_levenberg_marquardt(residual_and_jacobian, np.concatenate([z0, [period]]) / unknown_scale))
     z_end, _ = flow(model, z, t, rtol=rtol)
     residual = float(np.linalg.norm(z_end - z) / np.linalg.norm(z))
     return ReferenceOrbit(z0=z, period=t, energy=model.energy(z), residual=residual)
@@ -235,20 +240,7 @@ def orbit_at_period(model: ReferenceModel, z0: np.ndarray, period: float, *,
         jac[2 * n, n + phase_dof] = 1.0 / scale[n]
         return residual, jac * scale[None, :]
 
-    cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
-
-    def cached(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        key = u.tobytes()
-        if key not in cache:
-            cache.clear()
-            cache[key] = residual_and_jacobian(u)
-        return cache[key]
-
-    solution = scipy.optimize.least_squares(
-        lambda u: cached(u)[0], z0 / scale, jac=lambda u: cached(u)[1], method="lm",
-        xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=50,
-    )
-    z = solution.x * scale
+    z = _levenberg_marquardt(residual_and_jacobian, z0 / scale) * scale
     z_end, _ = flow(model, z, period, rtol=rtol)
     residual = float(np.linalg.norm(z_end - z) / np.linalg.norm(z))
     return ReferenceOrbit(z0=z, period=period, energy=model.energy(z), residual=residual)
