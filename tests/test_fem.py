@@ -87,10 +87,16 @@ def test_small_mesh_mode_table_resembles_table_2(airframe):
     for k, (f, name) in enumerate(zip(freq, names)):
         print(f"{k + 1:3d} {f:8.3f} Hz  {name}")
     assert np.sum(freq < 4.0) == 9  # 6 suspension + 3 control-surface modes
-    assert names[9].startswith("symmetric wing") and "bending" in names[9]
-    assert 7.0 < freq[9] < 10.0  # paper: two-node wing bending 8.19 Hz
-    torsion = [f for f, n in zip(freq, names) if n.startswith("symmetric wing") and "torsion" in n]
-    assert torsion and 20.0 < torsion[-1] < 40.0  # paper: symmetric wing torsion 31.08 Hz
+    # the coarse mesh's wing-to-fuselage fittings are longer (nearest ring nodes are further
+    # away), so its antisymmetric wing bending comes first; the full mesh's table is in
+    # notes/issue-5.md
+    bending = [f for f, n in zip(freq[9:11], names[9:11]) if n.startswith("symmetric wing") and "bending" in n]
+    assert bending and 7.0 < bending[0] < 10.0  # paper: two-node wing bending 8.19 Hz
+    symmetric = [f for f, n in zip(freq, names) if n.startswith("symmetric wing") and "torsion" in n]
+    antisymmetric = [f for f, n in zip(freq, names) if n.startswith("antisymmetric wing") and "torsion" in n]
+    assert symmetric and 20.0 < symmetric[-1] < 40.0  # paper: symmetric wing torsion 31.08 Hz
+    # paper: antisymmetric wing torsion 34.92 Hz, 12 % above the symmetric one
+    assert antisymmetric and antisymmetric[-1] > 1.08 * symmetric[-1]
 
 
 def test_invalid_config_names_the_field():

@@ -42,7 +42,7 @@ class AircraftConfig:
     length: float = 10.4
     half_span: float = 4.8
     tank_radius: float = 0.25
-    tank_length: float = 2.0
+    tank_length: float = 1.45
     fuselage_radius: float = 0.62
     wing_root_chord: float = 2.3
     wing_tip_chord: float = 1.45
@@ -60,11 +60,11 @@ class AircraftConfig:
     control_surface_thickness: float = 0.03
     control_surface_density: float = 250.0
     frame_area: float = 2.5e-4
-    frame_inertia: float = 4e-8
+    frame_inertia: float = 2e-6
     stringer_area: float = 6e-5
     stringer_inertia: float = 2e-9
     tank_wall: float = 2.0e-3
-    fuel_mass: float = 45.0
+    fuel_mass: float = 65.0
     fitting_mass: float = 0.5
     fitting_inertia: float = 2e-3
     connection_vertical: float = 1.0e7
@@ -77,6 +77,8 @@ class AircraftConfig:
     total_mass: float = 1945.0
     stiffening: float = 9.0  # bending factor of the stiffened-skin equivalent plates
     engine_mass: float = 160.0
+    carry_through_factor: float = 6.0  # wing skins and webs inside the fuselage, relative to outside
+    wing_fitting_modulus: float = 6e8  # Young's modulus [Pa] of the wing-to-fuselage fitting tubes
 
     def __post_init__(self) -> None:
         for item in fields(self):
@@ -148,7 +150,11 @@ def _box(mesh: FeMesh, le_points: np.ndarray, chords: np.ndarray, chord_dir: np.
          normal: np.ndarray, depth_ratio: float, n_chord: int, skin, web, rib, rib_every: int,
          group: str) -> dict[str, np.ndarray]:
     """A lifting-surface box between 20 % and 65 % chord: two skins, two 2-element-deep spar
-    webs, ribs every ``rib_every`` stations. Returns node index arrays (stations along axis 0)."""
+    webs, ribs every ``rib_every`` stations. ``skin`` and ``web`` are one section, or one per bay
+    between stations. Returns node index arrays (stations along axis 0)."""
+    n_bays = len(chords) - 1
+    skins = list(skin) if isinstance(skin, (list, tuple)) else [skin] * n_bays
+    webs = list(web) if isinstance(web, (list, tuple)) else [web] * n_bays
     fractions = np.linspace(0.20, 0.65, n_chord + 1)
     n_st = len(chords)
     upper = np.zeros((n_st, n_chord + 1), dtype=int)
@@ -165,11 +171,11 @@ def _box(mesh: FeMesh, le_points: np.ndarray, chords: np.ndarray, chord_dir: np.
                 mid[j, i] = mesh.add_node(point, group)
     for j in range(n_st - 1):
         for i in range(n_chord):
-            mesh.add_quad(upper[j, i], upper[j, i + 1], upper[j + 1, i + 1], upper[j + 1, i], skin)
-            mesh.add_quad(lower[j, i], lower[j + 1, i], lower[j + 1, i + 1], lower[j, i + 1], skin)
+            mesh.add_quad(upper[j, i], upper[j, i + 1], upper[j + 1, i + 1], upper[j + 1, i], skins[j])
+            mesh.add_quad(lower[j, i], lower[j + 1, i], lower[j + 1, i + 1], lower[j, i + 1], skins[j])
         for i in (0, n_chord):
-            mesh.add_quad(lower[j, i], lower[j + 1, i], mid[j + 1, i], mid[j, i], web)
-            mesh.add_quad(mid[j, i], mid[j + 1, i], upper[j + 1, i], upper[j, i], web)
+            mesh.add_quad(lower[j, i], lower[j + 1, i], mid[j + 1, i], mid[j, i], webs[j])
+            mesh.add_quad(mid[j, i], mid[j + 1, i], upper[j + 1, i], upper[j, i], webs[j])
     for j in range(n_st):
         if mid[j, 1] < 0:
             continue
@@ -205,10 +211,12 @@ def _hinge(mesh: FeMesh, wing_nodes: np.ndarray, surface_nodes: np.ndarray, rota
                         tuple(axis))
 
 
-def _tie(mesh: FeMesh, sources: np.ndarray, targets: np.ndarray, coords: np.ndarray) -> None:
-    """Join each source node to its nearest target node by a short stiff tube (a fitting)."""
+def _tie(mesh: FeMesh, sources: np.ndarray, targets: np.ndarray, coords: np.ndarray,
+         modulus: float = 210e9) -> None:
+    """Join each source node to its nearest target node by a short tube (a fitting) of Young's
+    modulus ``modulus`` [Pa]."""
     tree = cKDTree(coords[targets])
-    fitting = tube_property(Material(E=210e9, nu=0.3, rho=1.0), radius=0.02, wall=0.01)
+    fitting = tube_property(Material(E=modulus, nu=0.3, rho=1.0), radius=0.02, wall=0.01)
     for node in sources:
         _, k = tree.query(coords[node])
         target = int(targets[k])
@@ -260,13 +268,17 @@ def build_aircraft(config: AircraftConfig = AircraftConfig()) -> AircraftFeModel
     n_chord = _count(0.45 * c.wing_root_chord, d, 2)
     rib_every = max(1, int(round(0.5 * d)))
     ex, ey, ez = np.eye(3)
+    # the carry-through bays inside the fuselage are ``carry_through_factor`` times thicker
+    inner = np.abs(0.5 * (y[1:] + y[:-1])) < c.fuselage_radius
+    factor = np.where(inner, c.carry_through_factor, 1.0)
     wing = _box(mesh, le, chords, ex, ez, c.wing_depth_ratio, n_chord,
-                shell_property(ALUMINIUM, c.skin_wing, c.stiffening), shell_property(ALUMINIUM, c.web_wing, c.stiffening),
+                [shell_property(ALUMINIUM, c.skin_wing * f, c.stiffening) for f in factor],
+                [shell_property(ALUMINIUM, c.web_wing * f, c.stiffening) for f in factor],
                 shell_property(ALUMINIUM, c.rib, c.stiffening), rib_every, "wing")
     coords = np.asarray(mesh.coords)
     side = [int(np.argmin(np.abs(y - s * c.fuselage_radius * 0.95))) for s in (-1, 1)]
     joint = np.concatenate([np.concatenate([wing[k][j] for k in ("upper", "lower")]) for j in side])
-    _tie(mesh, joint, rings.ravel(), coords)
+    _tie(mesh, joint, rings.ravel(), coords, c.wing_fitting_modulus)
     # --- ailerons on the outer 40 % of each wing, hinged on the rear spar mid nodes
     # control surfaces: an equivalent plate (two thin skins over a core) with the stiffness of a
     # closed section and the mass of its skins
