@@ -86,6 +86,8 @@ def floquet_analysis(
     monodromy: torch.Tensor,
     family_direction: torch.Tensor,
     config: FloquetConfig = FloquetConfig(),
+    *,
+    flow_direction: torch.Tensor | None = None,
 ) -> FloquetResult:
     """Non-trivial multipliers from the monodromy already computed for Newton.
 
@@ -94,9 +96,13 @@ def floquet_analysis(
     z0 : (2n,) initial state of the converged orbit
     monodromy : (2n, 2n) ``dz(T)/dz0``
     family_direction : (2n,) state part of the branch tangent (unscaled)
+    flow_direction : (2n,) time derivative of the orbit at ``z0``; default ``g(z0)``. Pass the
+        integrator's own (:attr:`~torchnnm.flow.FlowResult.velocity_end`) when its discrete map
+        is not time-shift invariant to the accuracy of ``g``.
     """
-    with torch.no_grad():
-        flow_direction = model.vector_field(z0)
+    if flow_direction is None:
+        with torch.no_grad():
+            flow_direction = model.vector_field(z0)
     trivial_basis = torch.stack([flow_direction, family_direction], dim=1)
     trivial_basis, _ = torch.linalg.qr(trivial_basis)
     # W is the orthogonal complement of J V: with the Householder QR  J V = Q R, the last 2n - 2

@@ -62,8 +62,10 @@ class Flow:
             self.model, z0, float(period), tangents=tangents, fractions=fractions
         )
         z_end = result.states[-1]
-        with torch.no_grad():
-            velocity_end = self.model.vector_field(z_end)
+        velocity_end = result.velocity_end
+        if velocity_end is None:
+            with torch.no_grad():
+                velocity_end = self.model.vector_field(z_end)
         monodromy = None if result.tangents is None else result.tangents.T.contiguous()
         return FlowResult(z_end, monodromy, velocity_end, result.states, result.n_rhs_evals)
 

@@ -18,6 +18,7 @@ from ..events import Event, Probe, detect, locate
 from ..floquet import FloquetResult, floquet_analysis
 from ..integrators.base import state_scale
 from ..newton import CorrectionResult, UnknownScaling, correct, scaled_jacobian
+from ..resonance import ResonanceWatch, locate_resonance
 from ..shooting import ShootingEvaluation, ShootingProblem
 from .config import ContinuationConfig
 from .step_size import next_step_size, retry_step_size
@@ -114,6 +115,8 @@ class Continuation:
         self._guess = (z0, float(period))
         self._resume = resume
         self.scaling: UnknownScaling | None = None if resume is None else resume.scaling
+        self._watch: ResonanceWatch | None = None
+        self._watch_built = False
 
     def __iter__(self) -> Iterator[BranchPoint]:
         config = self.config
@@ -241,7 +244,18 @@ class Continuation:
             (energy_gradient,) = torch.autograd.grad(self.problem.model.energy(z0), z0)
         return float(energy_gradient @ (tangent[:-1] * scaling.state))
 
+    def _resonance_watch(self, point: BranchPoint) -> ResonanceWatch | None:
+        """The internal-resonance watch of this branch, chosen at the first point it sees."""
+        if not self._watch_built:
+            detection = self.config.detection
+            self._watch = ResonanceWatch.for_branch(
+                self.problem.model, point.z0, point.freq_hz, max_ratio=detection.resonance_max_ratio,
+                coupling_tol=detection.resonance_coupling_tol)
+            self._watch_built = True
+        return self._watch
+
     def _probe(self, point: BranchPoint, scaling: UnknownScaling) -> Probe:
+        watch = self._resonance_watch(point)
         return Probe(
             energy=point.energy,
             freq_hz=1.0 / point.period,
@@ -253,6 +267,7 @@ class Continuation:
             z0=point.z0,
             tangent=point.tangent,
             y=scaling.to_scaled(point.z0, point.period),
+            resonance=None if watch is None else watch.rotation(point.monodromy),
         )
 
     def _events(
@@ -293,12 +308,24 @@ class Continuation:
                                 0, 0, scaling)
             return self._probe(point, scaling)
 
+        kinds = detect(probe_a, probe_b)
         events = [
             locate(kind, probe_a, probe_b, sigma_b, probe_at, scale=float(y_a.norm()),
                    after_point=a.index, config=detection)
-            for kind in detect(probe_a, probe_b)
+            for kind in kinds
             if folds or not kind.endswith("fold")
         ]
+        watch = self._watch
+        trusted = (probe_a.floquet is not None and probe_b.floquet is not None
+                   and probe_a.floquet.reliable and probe_b.floquet.reliable)
+        # a pair that left and returned inside the step leaves the counts unchanged; one the
+        # counts already saw is located above (and an energy fold moves the NNM's own pair)
+        if watch is not None and trusted and "bp" not in kinds and "energy fold" not in kinds:
+            assert probe_a.resonance is not None and probe_b.resonance is not None
+            for position in watch.crossings(*probe_a.resonance, *probe_b.resonance):
+                events.append(locate_resonance(position, watch, probe_a, probe_b, sigma_b, probe_at,
+                                               scale=float(y_a.norm()), after_point=a.index,
+                                               config=detection))
         return _merge_fold_crossings(events, detection.locate_tol), spent[0]
 
     def _point(
@@ -319,7 +346,8 @@ class Continuation:
         floquet = None
         if self.config.detection.enabled:
             floquet = floquet_analysis(self.problem.model, evaluation.z0, evaluation.flow.monodromy,
-                                       tangent[:-1] * scaling.state, self.config.floquet)
+                                       tangent[:-1] * scaling.state, self.config.floquet,
+                                       flow_direction=evaluation.flow.velocity_end)
         return BranchPoint(
             index=index,
             z0=evaluation.z0,

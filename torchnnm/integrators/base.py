@@ -39,11 +39,15 @@ class Propagation:
     states : (k, *z0.shape) states at the requested fractions of the period
     tangents : (m, 2n) propagated tangent vectors at ``t = period``, or ``None``
     n_rhs_evals : number of vector-field evaluations (each covering the whole batch)
+    velocity_end : (*z0.shape) the time derivative of the integrator's own discrete orbit at
+        ``t = period``, for integrators whose discrete map differs from the flow by more than the
+        vector field can tell (stiff modes stepped at ``omega h ~ 1``); ``None``: use ``g(z(T))``
     """
 
     states: torch.Tensor
     tangents: torch.Tensor | None
     n_rhs_evals: int
+    velocity_end: torch.Tensor | None = None
 
 
 class AbstractIntegrator(abc.ABC):

@@ -351,6 +351,8 @@ class ModalSplittingIntegrator(AbstractIntegrator):
                 target = fraction * steps
                 whole = min(steps, int(math.floor(target + 1e-9)))
                 while done < whole:
+                    if done == steps - 1:
+                        before_last = self._physical(kick, data, q, p, force)
                     p = p - half * modal_force
                     q, p = cos * q + sin_over * p, cos * p - omega_sin * q
                     modal_force, d, force, stiffness = kick(q, d, with_stiffness=with_tangents)
@@ -362,6 +364,11 @@ class ModalSplittingIntegrator(AbstractIntegrator):
                     outputs.append(self._partial(kick, data, (q, p, modal_force, d), remainder))
                 else:
                     outputs.append(self._physical(kick, data, q, p, force))
+            # the discrete orbit's time derivative at t = period: central difference over the
+            # steps before and after it (the vector field itself misses the discrete map's
+            # quasi-static error of the stiff modes, by up to 40 % of g on the aircraft)
+            after_last = self._partial(kick, data, (q, p, modal_force, d), step)
+            velocity_end = (after_last - before_last) / (2.0 * step)
             images = None
             if with_tangents:
                 # kicks at every grid time, the first and last of half length
@@ -374,7 +381,7 @@ class ModalSplittingIntegrator(AbstractIntegrator):
                     dd = kick.tangent_deformation(dq @ data.coupling.T, stiffness)
                     dq = dq - (dd * stiffness) @ kick.response
                 images = torch.cat([dq @ data.shapes.T, dp @ data.shapes.T], dim=-1)
-        return Propagation(torch.stack(outputs), images, kick.evaluations)
+        return Propagation(torch.stack(outputs), images, kick.evaluations + 1, velocity_end)
 
     @staticmethod
     def _physical(kick: _Kick, data: _ModalData, q: torch.Tensor, p: torch.Tensor,
