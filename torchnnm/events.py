@@ -40,13 +40,23 @@ class DetectionConfig:
         of the event is then known to about ``2 * locate_tol`` relative; test functions carry
         integration noise of ~1e-6, so much tighter values only cost time)
     max_bisections : cap on bisection steps per event (status stays ``guess`` if reached)
+    resonance_max_ratio : the internal-resonance watch (:mod:`torchnnm.resonance`) follows the
+        multiplier pairs of the linear modes up to this frequency ratio to the NNM (0: no watch)
+    resonance_coupling_tol : ... and only those that receive at least this share (relative to the
+        largest) of the nonlinear force of the branch's first orbit
     """
 
     enabled: bool = True
     locate_tol: float = 1e-5
     max_bisections: int = 30
+    resonance_max_ratio: float = 11.5
+    resonance_coupling_tol: float = 1e-3
 
     def __post_init__(self) -> None:
+        if self.resonance_max_ratio < 0:
+            raise ValueError(f"resonance_max_ratio must be >= 0 (0 = no watch), got {self.resonance_max_ratio}")
+        if not 0 < self.resonance_coupling_tol <= 1:
+            raise ValueError(f"resonance_coupling_tol must be in (0, 1], got {self.resonance_coupling_tol}")
         if not self.locate_tol > 0:
             raise ValueError(f"locate_tol must be positive, got {self.locate_tol}")
         if self.max_bisections < 0:
@@ -67,6 +77,7 @@ class Probe:
     z0: torch.Tensor
     tangent: torch.Tensor
     y: torch.Tensor
+    resonance: tuple[np.ndarray, np.ndarray] | None = None  # (sine, cosine) of the watched modes
 
 
 @dataclass(frozen=True)
@@ -95,6 +106,18 @@ class Event:
     tangent: torch.Tensor
 
 
+@dataclass(frozen=True)
+class Bracket:
+    """A shrunk bracket: pseudo-arclengths from the step's start point and the probes there;
+    ``status`` is ``located`` once it is below ``locate_tol * |y_a|``."""
+
+    low: float
+    low_probe: Probe
+    high: float
+    high_probe: Probe
+    status: Literal["located", "guess"]
+
+
 def _counts(floquet: FloquetResult) -> dict[str, int]:
     return {"bp": floquet.n_positive, "pd": floquet.n_negative, "ns": floquet.n_complex}
 
@@ -105,8 +128,16 @@ def _test_value(kind: str, probe: Probe) -> float:
         return float(np.sign(probe.energy_slope))
     if kind == "frequency fold":
         return float(np.sign(probe.period_slope))
+    if kind.startswith("resonance"):
+        return float(np.sign(_resonance_sine(kind, probe)))
     assert probe.floquet is not None
     return float(_counts(probe.floquet)[kind])
+
+
+def _resonance_sine(kind: str, probe: Probe) -> float:
+    """Rotation test function of the watched mode named by ``kind = "resonance <position>"``."""
+    assert probe.resonance is not None
+    return float(probe.resonance[0][int(kind.split()[1])])
 
 
 def detect(a: Probe, b: Probe) -> list[str]:
@@ -127,6 +158,8 @@ def _smooth_value(kind: str, probe: Probe) -> float | None:
         return probe.energy_slope
     if kind == "frequency fold":
         return probe.period_slope
+    if kind.startswith("resonance"):
+        return _resonance_sine(kind, probe)
     if kind in ("bp", "pd") and probe.floquet is not None:
         shift = 1.0 if kind == "bp" else -1.0
         return float(np.real(np.prod(probe.floquet.multipliers - shift)))
@@ -152,10 +185,52 @@ def locate(
     from the guess ``y`` interpolated between the bracket ends (``None`` when the corrector fails;
     the event then keeps status ``guess``).
     """
+    bracket = shrink_bracket(kind, a, b, 0.0, sigma_b, probe_at, scale=scale, config=config)
+    low_probe, high_probe, status = bracket.low_probe, bracket.high_probe, bracket.status
+    best = high_probe if kind in ("bp", "pd", "ns") else _closer_to_extremum(kind, low_probe, high_probe)
+    type_name: EventType = "fold" if kind.endswith("fold") else kind  # type: ignore[assignment]
+    detail = kind if type_name == "fold" else _crossing_detail(kind, a, b)
+    return event_at(best, type_name, status, detail, a, b, after_point=after_point)
+
+
+def event_at(best: Probe, type_name: EventType, status: Literal["located", "guess"], detail: str,
+             a: Probe, b: Probe, *, after_point: int) -> Event:
+    """The event at probe ``best`` of the bracket ``(a, b)``."""
+    return Event(
+        type=type_name,
+        status=status,
+        detail=detail,
+        after_point=after_point,
+        energy=best.energy,
+        freq_hz=best.freq_hz,
+        period=best.period,
+        arclength=best.arclength,
+        multipliers_before=a.floquet.multipliers if a.floquet else np.array([]),
+        multipliers_after=b.floquet.multipliers if b.floquet else np.array([]),
+        z0=best.z0,
+        # At a branch point the null space is two-dimensional and the SVD picks either null
+        # vector; the parent branch's direction is the one from the start of the bracket.
+        tangent=a.tangent if type_name != "fold" else best.tangent,
+    )
+
+
+def shrink_bracket(
+    kind: str,
+    a: Probe,
+    b: Probe,
+    sigma_a: float,
+    sigma_b: float,
+    probe_at: Callable[[float, torch.Tensor], Probe | None],
+    *,
+    scale: float,
+    config: DetectionConfig,
+) -> Bracket:
+    """The bracket ``(sigma_a, sigma_b)`` shrunk around the change of ``kind``'s test quantity
+    (see :func:`locate`)."""
     left_value = _test_value(kind, a)
     f_low, f_high = _smooth_value(kind, a), _smooth_value(kind, b)
     smooth = f_low is not None and f_high is not None and f_low * f_high < 0
-    low, high = 0.0, sigma_b
+    low, high = sigma_a, sigma_b
     low_probe, high_probe = a, b
     status: Literal["located", "guess"] = "guess"
     last_side = 0
@@ -192,25 +267,7 @@ def locate(
             low, low_probe = middle, probe
         else:
             high, high_probe = middle, probe
-    best = high_probe if kind in ("bp", "pd", "ns") else _closer_to_extremum(kind, low_probe, high_probe)
-    type_name: EventType = "fold" if kind.endswith("fold") else kind  # type: ignore[assignment]
-    detail = kind if type_name == "fold" else _crossing_detail(kind, a, b)
-    return Event(
-        type=type_name,
-        status=status,
-        detail=detail,
-        after_point=after_point,
-        energy=best.energy,
-        freq_hz=best.freq_hz,
-        period=best.period,
-        arclength=best.arclength,
-        multipliers_before=a.floquet.multipliers if a.floquet else np.array([]),
-        multipliers_after=b.floquet.multipliers if b.floquet else np.array([]),
-        z0=best.z0,
-        # At a branch point the null space is two-dimensional and the SVD picks either null
-        # vector; the parent branch's direction is the one from the start of the bracket.
-        tangent=a.tangent if type_name != "fold" else best.tangent,
-    )
+    return Bracket(low, low_probe, high, high_probe, status)
 
 
 def _closer_to_extremum(kind: str, low: Probe, high: Probe) -> Probe:

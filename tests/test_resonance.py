@@ -1,0 +1,88 @@
+"""The internal-resonance watch: a narrow 3:1 tongue that multiplier counting steps over.
+
+The model (``NARROW``) is a hardening oscillator weakly coupled to a second one tuned just above
+three times its frequency: ``x1'' + 1.05 x1 - 0.05 x2 + x1^3 = 0``, ``x2'' + 9.65 x2 - 0.05 x1 = 0``.
+As the NNM of mode 1 hardens, three times its frequency meets mode 2 (``f_2 / 3``) inside a
+single default-size continuation step. The multiplier pair of mode 2 comes within 2e-3 of +1
+and stays on the unit circle at both ends of the step, so no multiplier count changes there.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg
+import torch
+
+import reference
+from torchnnm.continuation import Continuation, ContinuationConfig, StopConfig, linear_mode_start
+from torchnnm.flow import Flow
+from torchnnm.integrators import TorchdiffeqIntegrator
+from torchnnm.io import load_model
+from torchnnm.resonance import ResonanceWatch
+from torchnnm.shooting import ShootingProblem, VelocityPhase
+
+NARROW = """
+[model]
+name = "narrow_tongue"
+mass = [[1.0, 0.0], [0.0, 1.0]]
+stiffness = [[1.05, -0.05], [-0.05, 9.65]]
+dofs = ["1:1", "2:1"]
+
+[[nonlinearity]]
+type = "cubic_spring"
+dofs = ["1:1"]
+k3 = 1.0
+"""
+
+
+def test_rotation_of_a_linear_mode_is_the_exact_one():
+    """On a linear model the monodromy is expm(A T); mode k rotates by exactly omega_k T."""
+    mass = np.diag([2.0, 1.0, 1.5])
+    stiffness = np.array([[30.0, -10.0, 0.0], [-10.0, 25.0, -5.0], [0.0, -5.0, 40.0]])
+    eigenvalues, shapes = scipy.linalg.eigh(stiffness, mass)
+    omega = np.sqrt(eigenvalues)
+    n, period = 3, 0.83
+    system = np.block([[np.zeros((n, n)), np.eye(n)], [-np.linalg.solve(mass, stiffness), np.zeros((n, n))]])
+    monodromy = torch.tensor(scipy.linalg.expm(system * period))
+    shapes_t = torch.tensor(shapes)
+    watch = ResonanceWatch(numbers=np.arange(1, 4), freq_hz=omega / (2 * np.pi), shapes=shapes_t,
+                           mass_shapes=torch.tensor(mass) @ shapes_t)
+    sine, cosine = watch.rotation(monodromy)
+    np.testing.assert_allclose(sine, np.sin(omega * period), atol=1e-12)
+    np.testing.assert_allclose(cosine, np.cos(omega * period), atol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def narrow_branch(tmp_path_factory):
+    path = tmp_path_factory.mktemp("narrow") / "narrow.toml"
+    path.write_text(NARROW)
+    model = load_model(path)
+    start = linear_mode_start(model, 1)
+    flow = Flow(model, TorchdiffeqIntegrator(rtol=1e-10, atol=1e-10))
+    problem = ShootingProblem(flow, VelocityPhase(start.phase_dof, 2))
+    config = ContinuationConfig(stop=StopConfig(energy_max=0.03, max_points=60))
+    continuation = Continuation(problem, start.z0, start.period, config)
+    return path, list(continuation)
+
+
+def test_the_watch_reports_the_tongue_between_the_points_that_bracket_it(narrow_branch):
+    path, points = narrow_branch
+    f2_over_3 = np.sqrt(np.linalg.eigvalsh([[1.05, -0.05], [-0.05, 9.65]])[1]) / (2 * np.pi) / 3
+    events = [e for p in points for e in p.events]
+    assert len(events) == 1, [(e.type, e.detail) for e in events]  # the counts saw nothing
+    event = events[0]
+    assert event.type == "bp" and "mode 2 " in event.detail
+    before, after = points[event.after_point], points[event.after_point + 1]
+    assert before.freq_hz < f2_over_3 < after.freq_hz
+    # independent reference: following the family from the point before the event in energy,
+    # scipy's orbit locks onto f_2 / 3 (the tongue) with the pair of mode 2 at +1 (trace 4)
+    model = reference.read_model(path)
+    orbit = reference.orbit_at_energy(model, before.z0.numpy(), before.period, before.energy)
+    _, monodromy = reference.flow(model, orbit.z0, orbit.period, with_monodromy=True)
+    assert np.trace(monodromy) < 4.0 - 1e-3
+    for energy in np.geomspace(before.energy, after.energy, 12)[1:]:
+        orbit = reference.orbit_at_energy(model, orbit.z0, orbit.period, energy)
+    _, monodromy = reference.flow(model, orbit.z0, orbit.period, with_monodromy=True)
+    assert abs(orbit.freq_hz - f2_over_3) / f2_over_3 < 2e-4
+    assert abs(np.trace(monodromy) - 4.0) < 1e-4
+
