@@ -91,6 +91,9 @@ def _build_parser() -> argparse.ArgumentParser:
                           help="points per followed tongue (with --follow-tongues)")
     backbone.add_argument("--no-detection", action="store_true",
                           help="skip Floquet stability and bifurcation detection")
+    backbone.add_argument("--resonance-max-ratio", type=float, default=DetectionConfig().resonance_max_ratio,
+                          help="follow the multiplier pairs of the coupled linear modes up to this frequency "
+                               "ratio to the NNM, to find k:1 internal resonances narrower than a step (0: off)")
     backbone.add_argument("--resume", action="store_true",
                           help="continue the branch stored in --out from its last point")
     backbone.add_argument("--logdir", type=Path, default=None,
@@ -142,7 +145,7 @@ def _run_backbone(args: argparse.Namespace) -> int:
                         freq_min_hz=args.freq_min, freq_max_hz=args.freq_max, max_points=args.max_points),
         max_turn_deg=args.max_turn,
         floquet=FloquetConfig(drift_tol=args.drift_tol),
-        detection=DetectionConfig(enabled=not args.no_detection),
+        detection=DetectionConfig(enabled=not args.no_detection, resonance_max_ratio=args.resonance_max_ratio),
     )
     if args.tongue_points < 1:
         raise ValueError(f"--tongue-points must be >= 1, got {args.tongue_points}")

@@ -171,7 +171,7 @@ def locate(
     a: Probe,
     b: Probe,
     sigma_b: float,
-    probe_at: Callable[[float, torch.Tensor], Probe | None],
+    probe_at: Callable[[float, torch.Tensor, bool], Probe | None],
     *,
     scale: float,
     after_point: int,
@@ -181,9 +181,9 @@ def locate(
 
     With a smooth test function that changes sign across the bracket the Illinois variant of
     regula falsi is used (superlinear); otherwise, e.g. for a symmetric double crossing, plain
-    bisection on the multiplier count. ``probe_at(sigma)`` corrects the point at ``sigma``
-    from the guess ``y`` interpolated between the bracket ends (``None`` when the corrector fails;
-    the event then keeps status ``guess``).
+    bisection on the multiplier count. ``probe_at(sigma, y, with_floquet)`` corrects the point at
+    ``sigma`` from the guess ``y`` interpolated between the bracket ends (``None`` when the corrector
+    fails; the event then keeps status ``guess``), with or without its multipliers.
     """
     bracket = shrink_bracket(kind, a, b, 0.0, sigma_b, probe_at, scale=scale, config=config)
     low_probe, high_probe, status = bracket.low_probe, bracket.high_probe, bracket.status
@@ -220,7 +220,7 @@ def shrink_bracket(
     b: Probe,
     sigma_a: float,
     sigma_b: float,
-    probe_at: Callable[[float, torch.Tensor], Probe | None],
+    probe_at: Callable[[float, torch.Tensor, bool], Probe | None],
     *,
     scale: float,
     config: DetectionConfig,
@@ -244,7 +244,10 @@ def shrink_bracket(
         else:
             middle = 0.5 * (low + high)
         weight = (middle - low) / (high - low)
-        probe = probe_at(middle, low_probe.y + weight * (high_probe.y - low_probe.y))
+        # the rotation test function of a watched mode needs only the monodromy, not the
+        # multipliers (an eigenvalue problem of size 2n - 2)
+        probe = probe_at(middle, low_probe.y + weight * (high_probe.y - low_probe.y),
+                         not kind.startswith("resonance"))
         if probe is None:
             break
         if smooth:

@@ -90,8 +90,11 @@ class ResonanceWatch:
 
     def crossings(self, sine_a: np.ndarray, cosine_a: np.ndarray, sine_b: np.ndarray,
                   cosine_b: np.ndarray) -> list[int]:
-        """Positions (into the watched modes) whose pair passed +1 between two points."""
-        passed = (np.sign(sine_a) != np.sign(sine_b)) & (cosine_a > 0) & (cosine_b > 0)
+        """Positions (into the watched modes) whose pair passed +1 between two points: the
+        rotation changed sign while the block stayed elliptic near +1 (``0 < cos < 1``) at both
+        ends; a pair that is real at an end (``cos > 1``) has no rotation to follow."""
+        near_plus_one = (cosine_a > 0) & (cosine_a < 1) & (cosine_b > 0) & (cosine_b < 1)
+        passed = (np.sign(sine_a) != np.sign(sine_b)) & near_plus_one
         return [int(j) for j in np.flatnonzero(passed)]
 
     def describe(self, position: int, freq_hz: float) -> str:
@@ -106,7 +109,7 @@ def locate_resonance(
     a: Probe,
     b: Probe,
     sigma_b: float,
-    probe_at: Callable[[float, torch.Tensor], Probe | None],
+    probe_at: Callable[[float, torch.Tensor, bool], Probe | None],
     *,
     scale: float,
     after_point: int,
@@ -125,12 +128,16 @@ def locate_resonance(
     high_value = abs(float(root.high_probe.resonance[0][position]))
     best, sigma_best = ((root.low_probe, root.low) if low_value < high_value
                         else (root.high_probe, root.high))
+    if best.floquet is None:  # shrunk without multipliers: the root is re-corrected with them
+        best = probe_at(sigma_best, best.y, True) or best
     name = watch.describe(position, a.freq_hz)
     if best.floquet is not None and a.floquet is not None and best.floquet.n_positive != a.floquet.n_positive:
         leave = shrink_bracket("bp", a, best, 0.0, sigma_best, probe_at, scale=scale, config=config)
         return event_at(leave.high_probe, "bp", leave.status,
                         f"multiplier pair of {name} left the unit circle at +1 (internal resonance)",
                         a, b, after_point=after_point)
+    closest = (f"; closest multiplier |mu - 1| = {np.abs(best.floquet.multipliers - 1).min():.1e}"
+               if best.floquet is not None and best.floquet.multipliers.size else "")
     return event_at(best, "bp", root.status,
                     f"multiplier pair of {name} passed +1 (internal resonance; unstable stretch, "
-                    "if any, narrower than locate_tol)", a, b, after_point=after_point)
+                    f"if any, narrower than locate_tol{closest})", a, b, after_point=after_point)

@@ -295,7 +295,7 @@ class Continuation:
         y_a = scaling.to_scaled(a.z0, a.period)
         spent = [0]
 
-        def probe_at(sigma: float, guess: torch.Tensor) -> Probe | None:
+        def probe_at(sigma: float, guess: torch.Tensor, with_floquet: bool) -> Probe | None:
             z_guess, period_guess = scaling.from_scaled(guess)
             result = correct(problem, z_guess, period_guess, scaling=scaling,
                              config=self.config.newton, tangent=a.tangent)
@@ -305,7 +305,7 @@ class Continuation:
             tangent = self._tangent(result.evaluation, scaling, previous=a.tangent)
             y = scaling.to_scaled(result.evaluation.z0, result.evaluation.period)
             point = self._point(result, a.index, tangent, 0.0, a.arclength + float((y - y_a).norm()),
-                                0, 0, scaling)
+                                0, 0, scaling, with_floquet=with_floquet)
             return self._probe(point, scaling)
 
         kinds = detect(probe_a, probe_b)
@@ -338,13 +338,15 @@ class Continuation:
         spent: int,
         rejected: int,
         scaling: UnknownScaling,
+        *,
+        with_floquet: bool = True,
     ) -> BranchPoint:
         evaluation = result.evaluation
         with torch.no_grad():
             energy = float(self.problem.model.energy(evaluation.z0))
         harmonic = self._harmonic(evaluation)
         floquet = None
-        if self.config.detection.enabled:
+        if self.config.detection.enabled and with_floquet:
             floquet = floquet_analysis(self.problem.model, evaluation.z0, evaluation.flow.monodromy,
                                        tangent[:-1] * scaling.state, self.config.floquet,
                                        flow_direction=evaluation.flow.velocity_end)
