@@ -333,6 +333,7 @@ def write_report(out: Path, results: dict, tongue: dict, args: argparse.Namespac
         "",
     ]
     lines += tongue_lines(tongue)
+    lines += ["", "## Not reproduced", ""] + not_reproduced_lines(results, args)
     (out / "report.md").write_text("\n".join(lines) + "\n")
     (out / "report.json").write_text(json.dumps(json_ready({"nnms": results, "tongue": tongue}), indent=2) + "\n")
 
@@ -350,6 +351,24 @@ def before_lock_lines(torsion: dict) -> list[str]:
             f"({torsion['before_lock_energy']:.3g} J, {torsion['before_lock_freq_hz']:.4f} Hz, the last "
             f"before the frequency-locked stretch): MAC {torsion['before_lock_mac_translations']:.4f} "
             f"(mesh) / {torsion['before_lock_mac_mass']:.4f} (mass).", ""]
+
+
+def not_reproduced_lines(results: dict, args: argparse.Namespace) -> list[str]:
+    """Differences from the seed's section IV that the numbers above show, one bullet each."""
+    lines = [f"- Linear frequencies: {spec.title} {results[spec.key]['linear_hz']:.2f} Hz against the paper's "
+             f"{spec.paper_hz:.2f} Hz" for spec in NNMS
+             if abs(results[spec.key]["linear_hz"] / spec.paper_hz - 1.0) > 0.1]
+    short = [spec.title for spec in NNMS if results[spec.key]["energy"][1] < args.energy_max]
+    if short:
+        lines.append(f"- Stopped below {args.energy_max:g} J: {', '.join(short)} (see the energy column).")
+    lines += [
+        "- Tongues are not switched onto and followed here: the 3:1 stretch is the backbone continued "
+        "into it (the paper follows the tongue branches); the 5:1 and 9:1 interactions appear only as "
+        "located events (bp: a multiplier pair of a coupled mode passing +1).",
+        "- The paper's wing-bending softening is larger than ours; our tip-tank connections barely "
+        "deform in wing bending.",
+    ]
+    return lines
 
 
 def tongue_lines(tongue: dict) -> list[str]:
