@@ -62,11 +62,12 @@ def plot(path: Path, curves: dict[str, BackboneCurve], measured: list[dict], tit
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", required=True, type=Path)
-    parser.add_argument("--rate", type=float, default=0.5, help="sweep rate [Hz/s] (29-34 Hz)")
+    parser.add_argument("--rate", type=float, default=0.5,
+                        help="sweep rate [Hz/s] (0.92-1.08 x the wing-torsion frequency)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     began = time.perf_counter()
-    config = AircraftCaseConfig(sweep=(29.0, 34.0, args.rate), tail=2.0)
+    config = AircraftCaseConfig(sweep_band=(0.92, 1.08), sweep_rate=args.rate, tail=2.0)
     case = draw_aircraft_case(args.out / "case", config)
     built = time.perf_counter() - began
     f0 = float(case.truth.linear_modes().freq_hz[case.torsion_mode - 1])
@@ -74,7 +75,7 @@ def main() -> None:
           f"levels {', '.join(f'{level:.0f}' for level in case.levels)} N at {case.excitation}; kept share of "
           f"the connection flexibility {', '.join(f'{s:.3f}' for s in case.residual_flexibility)}")
     report = diagnose(case.model_path, case.campaign_path, args.out / "diagnosis", DiagnoseConfig(
-        band=(28.5, 34.5), locations=case.locations, backbone=BackboneConfig(mode=case.torsion_mode)))
+        band=case.band, locations=case.locations, backbone=BackboneConfig(mode=case.torsion_mode)))
     diagnosed = time.perf_counter() - began - built
     updated = load_model(args.out / "diagnosis" / "model_updated.toml")
     nominal = load_model(case.model_path)

@@ -130,15 +130,20 @@ def lowest_modes(
     """The ``n_modes`` lowest modes of ``(K, M)`` by shift-invert Lanczos at ``sigma = 0``.
 
     ``K`` must be positive definite (constrained or suspended model). Returns ``omega (k,)`` [rad/s]
-    ascending and mass-normalised ``shapes (N, k)``.
+    ascending and mass-normalised ``shapes (N, k)``, each with its largest entry positive. The
+    Lanczos start vector is seeded, so the same inputs give the same shapes (ARPACK's default
+    random start made nearly coincident modes mix differently from run to run).
     """
     operator = factorize(stiffness)
+    start = np.random.default_rng(0).standard_normal(stiffness.shape[0])
     eigenvalues, shapes = scipy.sparse.linalg.eigsh(
-        stiffness, k=n_modes, M=mass, sigma=0.0, OPinv=operator, which="LM"
+        stiffness, k=n_modes, M=mass, sigma=0.0, OPinv=operator, which="LM", v0=start
     )
     order = np.argsort(eigenvalues)
     eigenvalues, shapes = eigenvalues[order], shapes[:, order]
     shapes = shapes / np.sqrt(np.einsum("ij,ij->j", shapes, mass @ shapes))
+    largest = shapes[np.abs(shapes).argmax(axis=0), np.arange(shapes.shape[1])]
+    shapes = shapes * np.sign(largest)
     return np.sqrt(np.clip(eigenvalues, 0.0, None)), shapes
 
 

@@ -24,7 +24,7 @@ tank, five levels scaled so that the linear model's largest tank-connection defo
 from __future__ import annotations
 
 import csv
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -45,23 +45,25 @@ from .update import _table
 class AircraftCaseConfig:
     """Inputs of :func:`draw_aircraft_case`.
 
-    mesh_density : airframe elements per metre (2: the small 3,180-DOF mesh)
+    airframe : the airframe generator's inputs (default: the small 3,180-DOF mesh)
     cb_modes : fixed-interface modes of the Craig-Bampton model (300: 348 DOFs)
     n_modes : lowest modes kept in the modal models (as many sensor DOFs)
     k3 : cubic stiffness of each tank connection [N/m^3] (negative: softening)
     damping_ratio : modal damping of every mode [-]
-    sweep : (start, end [Hz], rate [Hz/s]); tail : rest after it [s]
+    sweep_band : (start, end) of the swept sine relative to the wing-torsion frequency [-]
+    sweep_rate : [Hz/s]; tail : rest after the sweep [s]
     sample_rate : [Hz]; substeps : RK4 steps per sample of the truth simulation
     peak_deformation : largest tank-connection deformation of the linear model at the top level [m]
     noise : measurement noise relative to each channel's RMS; seed : of the noise
     """
 
-    mesh_density: float = 2.0
+    airframe: AircraftConfig = field(default_factory=lambda: AircraftConfig(mesh_density=2.0))
     cb_modes: int = 300
     n_modes: int = 30
     k3: float = K3_PAPER
     damping_ratio: float = 0.01
-    sweep: tuple[float, float, float] = (29.5, 33.5, 1.5)
+    sweep_band: tuple[float, float] = (0.937, 1.064)
+    sweep_rate: float = 1.5
     tail: float = 1.5
     sample_rate: float = 256.0
     substeps: int = 4
@@ -75,10 +77,10 @@ class AircraftCaseConfig:
                              f"{self.cb_modes}, {self.substeps}")
         if not (self.peak_deformation > 0 and self.sample_rate > 0 and self.damping_ratio >= 0 and self.noise >= 0):
             raise ValueError("peak_deformation and sample_rate must be > 0, damping_ratio and noise >= 0")
-        start, end, rate = self.sweep
-        if not (0 < start < end < 0.5 * self.sample_rate and rate > 0):
-            raise ValueError(f"sweep must be (start, end, rate) with 0 < start < end < sample_rate / 2 and "
-                             f"rate > 0 [Hz, Hz, Hz/s], got {self.sweep}")
+        start, end = self.sweep_band
+        if not (0 < start < 1 < end and self.sweep_rate > 0):
+            raise ValueError(f"sweep_band must be (start, end) with 0 < start < 1 < end (relative to the wing-torsion "
+                             f"frequency) and sweep_rate > 0 [Hz/s], got {self.sweep_band}, {self.sweep_rate}")
 
 
 @dataclass(frozen=True)
@@ -91,6 +93,7 @@ class AircraftCase:
     torsion_mode : 1-based number of the wing-torsion mode (:func:`wing_torsion_mode`)
     connections : the four tank connections, ``(wing label, tank label)``
     excitation : label of the force DOF; levels : force amplitudes [N]
+    band : frequency band [Hz] for the diagnosis: the sweep and 0.5 Hz either side
     residual_flexibility : kept share of ``b' K^-1 b`` per connection (1 = no truncation error)
     """
 
@@ -102,6 +105,7 @@ class AircraftCase:
     connections: tuple[tuple[str, str], ...]
     excitation: str
     levels: tuple[float, ...]
+    band: tuple[float, float]
     residual_flexibility: tuple[float, ...]
 
     @property
@@ -112,7 +116,7 @@ class AircraftCase:
 
 
 def _reduced_aircraft(folder: Path, config: AircraftCaseConfig) -> tuple[Path, AircraftFeModel, CraigBamptonResult]:
-    fe_model = build_aircraft(AircraftConfig(mesh_density=config.mesh_density))
+    fe_model = build_aircraft(config.airframe)
     boundary = [6 * node + c for node in fe_model.connection_nodes for c in range(6)]
     cache = folder / "cache"
     reduction = craig_bampton(fe_model.stiffness, fe_model.mass, boundary, n_modes=config.cb_modes, cache_dir=cache)
@@ -186,7 +190,11 @@ def draw_aircraft_case(folder: str | Path, config: AircraftCaseConfig = Aircraft
     springs = [CubicSpring(len(labels), [labels.index(w), labels.index(t)], config.k3) for w, t in connections]
     truth = modal_model(frequencies, config.damping_ratio, full_shapes[sensors], labels, springs, name="aircraft-truth")
     excitation = labels.index(connections[0][1])
-    timing = {"excitation": excitation, "sweep": config.sweep, "tail": config.tail,
+    sweep = (config.sweep_band[0] * frequencies[torsion - 1], config.sweep_band[1] * frequencies[torsion - 1],
+             config.sweep_rate)
+    if not sweep[1] < 0.5 * config.sample_rate:
+        raise ValueError(f"the sweep ends at {sweep[1]:.1f} Hz, above half the sample_rate {config.sample_rate} Hz")
+    timing = {"excitation": excitation, "sweep": sweep, "tail": config.tail,
               "sample_rate": config.sample_rate, "substeps": config.substeps}
     _, states = simulate_sweep(nominal, [1.0], **timing)
     deformation = max(float((states[:, 0, : len(labels)] @ s.localisation).abs().max()) for s in springs)
@@ -197,4 +205,4 @@ def draw_aircraft_case(folder: str | Path, config: AircraftCaseConfig = Aircraft
                                          noise=config.noise, seed=config.seed)
     return AircraftCase(_write_nominal(folder / "model.toml", nominal, config.damping_ratio), campaign_path,
                         aircraft_path, truth, torsion, connections, labels[excitation], levels,
-                        _kept_flexibility(aircraft, shapes, omega))
+                        (sweep[0] - 0.5, sweep[1] + 0.5), _kept_flexibility(aircraft, shapes, omega))

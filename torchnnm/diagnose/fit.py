@@ -30,6 +30,10 @@ FD_STEP = 1e-6
 """Relative forward-difference step of the Jacobian."""
 
 
+class FitDiverged(ValueError):
+    """The simulation at the starting parameters of a fit blew up, so there is nothing to fit."""
+
+
 @dataclass(frozen=True)
 class FitResult:
     """Fitted parameters with their standard deviations, and the iteration record.
@@ -82,6 +86,9 @@ def fit_parameters(
         raise ValueError(f"initial must be a non-empty list of parameter values, got {initial!r}")
     pairs = sum(len(run.channels) for run in runs)
     residual, jac = _evaluate(model, factory, values, runs, config, True)
+    if not (np.isfinite(residual).all() and np.isfinite(jac).all()):
+        raise FitDiverged(f"the simulation with the initial parameters {values.tolist()} is not finite "
+                          "(the response grows without bound)")
     cost = float(residual @ residual)
     gaps = [float(np.sqrt(cost / pairs))]
     damping = 1e-3
@@ -118,5 +125,7 @@ def fit_parameters(
             status, message = "converged", f"relative cost change {relative:.2e} < {tolerance:g}"
             break
     dof = max(residual.size - values.size, 1)
+    if not np.isfinite(jac).all():  # a finite-difference step left the stable range: no uncertainty
+        return FitResult(values, np.full(values.size, np.nan), gaps, iteration, status, message)
     covariance = (cost / dof) * np.linalg.pinv(jac.T @ jac)
     return FitResult(values, np.sqrt(np.clip(np.diag(covariance), 0.0, None)), gaps, iteration, status, message)

@@ -27,7 +27,7 @@ from .candidates import (
     connections,
 )
 from .find import find_discrepancies
-from .fit import FitResult, fit_parameters
+from .fit import FitDiverged, FitResult, fit_parameters
 from .measurements import prepare_runs
 from .report import write_report
 from .screening import Hypothesis, screen
@@ -169,11 +169,14 @@ def diagnose(
         base = model
         factory, keys, initial = _factory(base, winner)
         say("add", f"fitting {winner.type} at {winner.dofs or winner.mode}: {dict(zip(keys, initial))}")
-        fit = fit_parameters(base, factory, initial, estimation, sim_config, max_iterations=config.max_iterations,
-                             on_iteration=lambda i, g: say("add", f"iteration {i}: estimation gap {g:.4f}"))
+        try:
+            fit = fit_parameters(base, factory, initial, estimation, sim_config, max_iterations=config.max_iterations,
+                                 on_iteration=lambda i, g: say("add", f"iteration {i}: estimation gap {g:.4f}"))
+        except FitDiverged as error:
+            fit, accepted, decision = None, False, f"the {winner.type} fit could not start: {error}"
         nominal_gap = gap([torch.as_tensor(b) for b, r in zip(before, runs) if r.use == "estimation"], estimation,
                           sim_config)
-        if not fit.gaps[-1] < nominal_gap:
+        if fit is not None and not fit.gaps[-1] < nominal_gap:
             accepted = False
             decision = (f"the fitted {winner.type} does not lower the estimation gap "
                         f"({fit.gaps[-1]:.4f} against {nominal_gap:.4f} without it)")
