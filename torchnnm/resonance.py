@@ -34,6 +34,11 @@ from .events import DetectionConfig, Event, Probe, event_at, shrink_bracket
 from .model import StructuralModel
 
 
+# a located passage must show a non-trivial multiplier this close to +1 (on the S11+ tongue of the
+# 2-DOF system, where mode 2 dominates the orbit, its block changes sign with no pair near +1)
+PASSAGE_TOL = 0.05
+
+
 @dataclass(frozen=True)
 class ResonanceWatch:
     """The watched modes of one branch.
@@ -114,13 +119,15 @@ def locate_resonance(
     scale: float,
     after_point: int,
     config: DetectionConfig,
-) -> Event:
+) -> Event | None:
     """The ``bp`` where the watched mode at ``position`` resonates between ``a`` and ``b``.
 
     The bracket is shrunk on the mode's rotation test function. When the pair is off the circle
     at the root (it left and returns inside the step), the branch point where it left is located
     between ``a`` and the root on the multiplier count; otherwise the root itself is reported (the
-    unstable stretch, if any, is narrower than the localisation tolerance).
+    unstable stretch, if any, is narrower than the localisation tolerance). ``None`` when no
+    multiplier at the root lies within ``PASSAGE_TOL`` of +1: the sign change came from the mode
+    mixing with the orbit's own motion (its modal block is then no rotation of one pair).
     """
     kind = f"resonance {position}"
     root = shrink_bracket(kind, a, b, 0.0, sigma_b, probe_at, scale=scale, config=config)
@@ -131,13 +138,17 @@ def locate_resonance(
     if best.floquet is None:  # shrunk without multipliers: the root is re-corrected with them
         best = probe_at(sigma_best, best.y, True) or best
     name = watch.describe(position, a.freq_hz)
+    if best.floquet is not None and best.floquet.multipliers.size:
+        closest = float(np.abs(best.floquet.multipliers - 1).min())
+        if closest > PASSAGE_TOL:
+            return None
     if best.floquet is not None and a.floquet is not None and best.floquet.n_positive != a.floquet.n_positive:
         leave = shrink_bracket("bp", a, best, 0.0, sigma_best, probe_at, scale=scale, config=config)
         return event_at(leave.high_probe, "bp", leave.status,
                         f"multiplier pair of {name} left the unit circle at +1 (internal resonance)",
                         a, b, after_point=after_point)
-    closest = (f"; closest multiplier |mu - 1| = {np.abs(best.floquet.multipliers - 1).min():.1e}"
-               if best.floquet is not None and best.floquet.multipliers.size else "")
+    closest_text = (f"; closest multiplier |mu - 1| = {closest:.1e}"
+                    if best.floquet is not None and best.floquet.multipliers.size else "")
     return event_at(best, "bp", root.status,
                     f"multiplier pair of {name} passed +1 (internal resonance; unstable stretch, "
-                    f"if any, narrower than locate_tol{closest})", a, b, after_point=after_point)
+                    f"if any, narrower than locate_tol{closest_text})", a, b, after_point=after_point)

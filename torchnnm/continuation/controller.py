@@ -323,9 +323,10 @@ class Continuation:
         if watch is not None and trusted and "bp" not in kinds and "energy fold" not in kinds:
             assert probe_a.resonance is not None and probe_b.resonance is not None
             for position in watch.crossings(*probe_a.resonance, *probe_b.resonance):
-                events.append(locate_resonance(position, watch, probe_a, probe_b, sigma_b, probe_at,
-                                               scale=float(y_a.norm()), after_point=a.index,
-                                               config=detection))
+                event = locate_resonance(position, watch, probe_a, probe_b, sigma_b, probe_at,
+                                         scale=float(y_a.norm()), after_point=a.index, config=detection)
+                if event is not None:
+                    events.append(event)
         return _merge_fold_crossings(events, detection.locate_tol), spent[0]
 
     def _point(
