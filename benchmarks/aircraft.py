@@ -11,27 +11,29 @@ Needs the model files written by ``experiments/aircraft_build.py``. Prints
    truncated to 100..500 modes, which are exactly the reductions with fewer modes, and a
    synthetic model of 1048 DOFs with the same structure, since the cost does not depend on the
    matrix values once the step count is fixed);
-4. the backbone of the symmetric-wing-torsion NNM from low energy to the first 3:1 tongue,
-   estimated where three times the NNM frequency meets the nearest higher linear mode,
+4. the backbone of the symmetric-wing-torsion NNM from low energy until it enters the 3:1
+   tongue (its frequency locks within 0.05 % of a third of the coupled mode just below three
+   times the NNM frequency: the continuation follows the family into the tongue, as in the
+   seed's Fig. 11), and ``--tongue-points`` further points along the tongue; run twice: without
+   stability analysis (the computation the seed timed: shooting and continuation) and with
+   Floquet stability, event detection, the internal-resonance watch and event localisation,
 
-5. the tongue: the branch switched at the located branch point nearest that frequency, followed
-   for ``--tongue-points`` points,
+and as its last two lines ``... backbone_detect_s=<median> tongue_detect_s=<median>`` (with
+detection) and ``backbone_s=<median> tongue_s=<median> dofs=<n>`` (without; ``nan`` when the
+branch did not reach the tongue).
 
-and as its last line ``backbone_s=<median> tongue_s=<median> dofs=<n>`` (``tongue_s`` is ``nan``
-when no branch point was located).
-
-Trivial-multiplier drift. The splitting map is not time-shift invariant at 256 steps: the
-Craig-Bampton modes of 1-1.5 kHz are integrated with ``omega h`` up to 1.2, and the flow
-direction ``g(z0)`` is dominated by them, so the trivial pair drifts by 1e-3..2e-2 along the
-backbone (4x less at 512 steps) while the non-trivial multipliers agree between 256 and 512
-steps to 2e-6 (measured at 0.35 J). Detection therefore runs with ``--drift-tol 5e-2`` here instead
-of the default 1e-4.
+Trivial-multiplier drift. The splitting map is not exactly time-shift invariant: its trivial
+pair drifts by 7e-8 at the first point, 1e-4 at 6 J and 4e-3 at 17 J (256 steps; second order in
+the step, growing with the amplitude), while the non-trivial multipliers agree between 256 and
+512 steps to 2e-6. Detection therefore runs with ``--drift-tol 1e-2`` here instead of the
+default 1e-4.
 """
 from __future__ import annotations
 
 import argparse
 import csv
 import math
+import re
 import statistics
 import time
 from pathlib import Path
@@ -42,6 +44,7 @@ import torch
 from torchnnm.continuation import Continuation, ContinuationConfig, linear_mode_start
 from torchnnm.continuation.config import StopConfig
 from torchnnm.elements import CubicSpring
+from torchnnm.events import DetectionConfig
 from torchnnm.floquet import FloquetConfig, floquet_analysis
 from torchnnm.flow import Flow
 from torchnnm.integrators import ModalSplittingIntegrator
@@ -50,7 +53,7 @@ from torchnnm.io import load_model
 from torchnnm.model import StructuralModel
 from torchnnm.newton import UnknownScaling, scaled_jacobian
 from torchnnm.shooting import ShootingProblem, VelocityPhase
-from torchnnm.tongues import follow_branch_points
+from torchnnm.resonance import ResonanceWatch
 
 
 def median_time(function, repeats: int) -> float:
@@ -63,13 +66,15 @@ def median_time(function, repeats: int) -> float:
 
 
 def torsion_mode(model_file: Path) -> tuple[int, float]:
-    """1-based number and frequency [Hz] of the first symmetric wing torsion mode in modes.csv."""
+    """1-based number and frequency [Hz] of the symmetric wing torsion mode in modes.csv: of the
+    rows named so, the one with the largest kinetic-energy share in the wing and tanks."""
     with (model_file.parent / "modes.csv").open() as handle:
-        for row in csv.DictReader(handle):
-            text = row["description"]
-            if text.startswith("symmetric wing") and "torsion" in text:
-                return int(row["mode"]), float(row["freq_hz"])
-    raise SystemExit(f"no symmetric wing torsion mode in {model_file.parent / 'modes.csv'}")
+        rows = [row for row in csv.DictReader(handle)
+                if row["description"].startswith("symmetric wing") and "torsion" in row["description"]]
+    if not rows:
+        raise SystemExit(f"no symmetric wing torsion mode in {model_file.parent / 'modes.csv'}")
+    best = max(rows, key=lambda row: float(re.search(r"\((\d+) % kinetic", row["description"]).group(1)))
+    return int(best["mode"]), float(best["freq_hz"])
 
 
 def orbit_guess(model: StructuralModel, mode: int, amplitude: float) -> tuple[torch.Tensor, float]:
@@ -116,9 +121,9 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=256)
     parser.add_argument("--cutoff-hz", type=float, default=1500.0)
     parser.add_argument("--amplitude", type=float, default=1e-4, help="connection deformation [m]")
-    parser.add_argument("--drift-tol", type=float, default=5e-2,
+    parser.add_argument("--drift-tol", type=float, default=1e-2,
                         help="trivial-multiplier drift up to which events are detected (see docstring)")
-    parser.add_argument("--tongue-points", type=int, default=20, help="points followed along the tongue")
+    parser.add_argument("--tongue-points", type=int, default=10, help="points followed along the tongue")
     args = parser.parse_args()
     torch.set_num_threads(1)
     if not args.model.is_file():
@@ -171,43 +176,65 @@ def main() -> None:
     seconds = median_time(lambda: shooting_iteration(big, integrator, z_big, period), 1)
     print(f"scaling: 1000 modes (1048 DOFs, synthetic): one shooting iteration {seconds:.3f} s")
 
-    modes_hz = model.linear_modes().freq_hz
-    higher = modes_hz[(modes_hz > 2.5 * freq) & (modes_hz < 3 * freq)]
-    tongue_hz = float(higher.max()) / 3 if len(higher) else 0.9 * freq
-    print(f"first 3:1 tongue expected near {tongue_hz:.4f} Hz (mode at {3 * tongue_hz:.3f} Hz)")
-    config = ContinuationConfig(floquet=FloquetConfig(drift_tol=args.drift_tol),
-                                stop=StopConfig(freq_min_hz=tongue_hz, max_points=400))
+    tongue_mode, tongue_hz = expected_tongue(model, mode, freq)
+    print(f"3:1 tongue expected where 3 f meets mode {tongue_mode} ({3 * tongue_hz:.3f} Hz), "
+          f"i.e. near {tongue_hz:.4f} Hz")
     start = linear_mode_start(model, mode)
     problem = ShootingProblem(Flow(model, integrator), VelocityPhase(start.phase_dof, model.n_dofs))
-    backbone_times, tongue_times = [], []
-    for _ in range(args.backbone_repeats):
-        began = time.perf_counter()
-        continuation = Continuation(problem, start.z0, start.period, config)
-        points = list(continuation)
-        backbone_times.append(time.perf_counter() - began)
-        print(f"backbone: {len(points)} points in {backbone_times[-1]:.1f} s, "
-              f"{points[0].freq_hz:.4f} -> {points[-1].freq_hz:.4f} Hz, "
-              f"{points[0].energy:.3g} -> {points[-1].energy:.3g} J; {continuation.stop_reason}")
-        events = [e for p in points for e in p.events]
-        for event in events:
-            print(f"  event {event.type} ({event.status}) at {event.energy:.5g} J, {event.freq_hz:.5f} Hz: "
-                  f"{event.detail}")
-        located = [e for e in events if e.type == "bp" and e.status == "located"]
-        if not located:
-            print("  no located branch point: no tongue to follow")
-            continue
-        event = min(located, key=lambda e: abs(e.freq_hz - tongue_hz))
-        began = time.perf_counter()
-        (switched,) = follow_branch_points(continuation, [event], config, max_points=args.tongue_points)
-        tongue_times.append(time.perf_counter() - began)
-        tongue = switched.points
-        print(f"tongue from the bp at {event.freq_hz:.5f} Hz: {len(tongue)} points in {tongue_times[-1]:.1f} s"
-              + (f", {tongue[0].energy:.3g} -> {tongue[-1].energy:.3g} J, "
-                 f"{tongue[0].freq_hz:.5f} -> {tongue[-1].freq_hz:.5f} Hz" if tongue else "")
-              + f"; {switched.stop_reason}")
-    backbone = statistics.median(backbone_times)
-    tongue_s = statistics.median(tongue_times) if tongue_times else math.nan
+    results = {}
+    for detection in (False, True):
+        config = ContinuationConfig(floquet=FloquetConfig(drift_tol=args.drift_tol),
+                                    detection=DetectionConfig(enabled=detection),
+                                    stop=StopConfig(max_points=400))
+        runs = [backbone_and_tongue(problem, start, config, tongue_hz, args.tongue_points)
+                for _ in range(args.backbone_repeats)]
+        results[detection] = (statistics.median(r[0] for r in runs), statistics.median(r[1] for r in runs))
+    (backbone, tongue_s), (backbone_detect, tongue_detect) = results[False], results[True]
+    print(f"with Floquet stability and event detection/localisation: backbone_detect_s={backbone_detect:.1f} "
+          f"tongue_detect_s={tongue_detect:.1f}")
     print(f"backbone_s={backbone:.1f} tongue_s={tongue_s:.1f} dofs={model.n_dofs}")
+
+
+def expected_tongue(model: StructuralModel, mode: int, freq: float) -> tuple[int, float]:
+    """The coupled mode just below three times the NNM's linear frequency, and a third of its
+    frequency [Hz]: where the softening backbone meets its 3:1 tongue."""
+    z0, _ = orbit_guess(model, mode, 1e-4)
+    watch = ResonanceWatch.for_branch(model, z0, freq, max_ratio=3.0, coupling_tol=1e-3)
+    if watch is None or not (watch.freq_hz > 2.5 * freq).any():
+        raise SystemExit(f"no mode coupled to the connections between 2.5 and 3 x {freq:.4f} Hz")
+    position = int(np.argmax(watch.freq_hz))
+    return int(watch.numbers[position]), float(watch.freq_hz[position]) / 3
+
+
+def backbone_and_tongue(problem: ShootingProblem, start, config: ContinuationConfig, tongue_hz: float,
+                        tongue_points: int) -> tuple[float, float]:
+    """Seconds to continue from the linear mode until the branch enters the tongue (frequency within
+    0.05 % of ``tongue_hz``, where it locks), and seconds for ``tongue_points`` points on it."""
+    began = time.perf_counter()
+    points, entered, backbone_s = [], None, math.nan
+    continuation = Continuation(problem, start.z0, start.period, config)
+    for point in continuation:
+        points.append(point)
+        if entered is None and point.freq_hz <= tongue_hz * (1 + 5e-4):
+            entered, backbone_s = len(points) - 1, time.perf_counter() - began
+        if entered is not None and len(points) > entered + tongue_points:
+            break
+    elapsed = time.perf_counter() - began
+    label = "with detection" if config.detection.enabled else "no detection"
+    if entered is None:
+        print(f"{label}: the branch did not reach the tongue ({continuation.stop_reason}); "
+              f"{len(points)} points in {elapsed:.1f} s")
+        return math.nan, math.nan
+    on_tongue = points[entered:]
+    print(f"{label}: backbone {entered + 1} points in {backbone_s:.1f} s, {points[0].freq_hz:.4f} -> "
+          f"{points[entered].freq_hz:.4f} Hz, {points[0].energy:.3g} -> {points[entered].energy:.3g} J; "
+          f"tongue {len(on_tongue) - 1} more points in {elapsed - backbone_s:.1f} s, "
+          f"{on_tongue[0].energy:.3g} -> {on_tongue[-1].energy:.3g} J, "
+          f"{on_tongue[0].freq_hz:.5f} -> {on_tongue[-1].freq_hz:.5f} Hz")
+    for event in (e for p in points for e in p.events):
+        print(f"  event {event.type} ({event.status}) at {event.energy:.5g} J, {event.freq_hz:.5f} Hz: "
+              f"{event.detail}")
+    return backbone_s, elapsed - backbone_s
 
 
 if __name__ == "__main__":
