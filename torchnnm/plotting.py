@@ -120,6 +120,11 @@ def plot_fep(
         zoom.set_xlabel("Energy [J] (log scale)")
         zoom.set_title(close_up.title)
         main.indicate_inset_zoom(zoom, edgecolor="0.4")
+    return save_figure(figure, path)
+
+
+def save_figure(figure: plt.Figure, path: str | Path) -> Path:
+    """Lay out ``figure``, write it to ``path`` (format from the suffix), close it; return the path."""
     figure.tight_layout()
     path = Path(path)
     figure.savefig(path)

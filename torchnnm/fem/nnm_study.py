@@ -27,6 +27,7 @@ import numpy as np  # noqa: E402
 
 from ..model import StructuralModel  # noqa: E402
 from ..motion import HarmonicContent, OrbitSamples, harmonic_content  # noqa: E402
+from ..plotting import save_figure  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -159,11 +160,7 @@ def plot_normalised_feps(curves: Sequence[BranchCurve], path: str | Path) -> Pat
     axes.set_ylabel("Frequency / linear frequency")
     axes.grid(True, which="both", alpha=0.3)
     axes.legend(fontsize=8)
-    figure.tight_layout()
-    path = Path(path)
-    figure.savefig(path)
-    plt.close(figure)
-    return path
+    return save_figure(figure, path)
 
 
 def plot_tongue(
@@ -210,11 +207,7 @@ def plot_tongue(
         bars.set_xticks(np.arange(1, count + 1))
         if column == 0:
             series.legend(fontsize=7)
-    figure.tight_layout()
-    path = Path(path)
-    figure.savefig(path)
-    plt.close(figure)
-    return path
+    return save_figure(figure, path)
 
 
 def markdown_table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:

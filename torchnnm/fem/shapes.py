@@ -24,6 +24,7 @@ import scipy.sparse  # noqa: E402
 from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
 from mpl_toolkits.mplot3d.art3d import Line3DCollection  # noqa: E402
 
+from ..plotting import save_figure  # noqa: E402
 from ..reduction import CraigBamptonResult, craig_bampton  # noqa: E402
 from .aircraft import AircraftConfig, AircraftFeModel, build_aircraft  # noqa: E402
 
@@ -181,11 +182,7 @@ def draw_shapes(
         deformed = coords + deformation_scale(coords, translations, amplification) * translations
         _setup_axes(axes, coords, title)
         _draw_frame(axes, coords, edges, tank_edges, deformed)
-    figure.tight_layout()
-    path = Path(path)
-    figure.savefig(path)
-    plt.close(figure)
-    return path
+    return save_figure(figure, path)
 
 
 def animate_motion(
