@@ -91,3 +91,33 @@ def test_non_convergence_is_a_result_not_an_exception(duffing_model):
 def test_newton_config_is_validated(kwargs, match):
     with pytest.raises(ValueError, match=match):
         NewtonConfig(**kwargs)
+
+
+def test_kept_jacobian_converges_to_the_same_orbit_with_fewer_monodromies(duffing_model):
+    """reuse_final_jacobian: same tolerance, the exact Duffing period, one tangent integration less."""
+    z0, period = _guess(1.5)
+    problem = _problem(duffing_model)
+    calls = {"with": 0}
+    evaluate = problem.flow.evaluate
+
+    def counting(*args, with_monodromy=True, **kwargs):
+        calls["with"] += with_monodromy
+        return evaluate(*args, with_monodromy=with_monodromy, **kwargs)
+
+    problem.flow.evaluate = counting
+    plain = _correct(problem, z0, period, config=NewtonConfig(tol=1e-10))
+    plain_calls, calls["with"] = calls["with"], 0
+    kept = _correct(problem, z0, period, config=NewtonConfig(tol=1e-10, reuse_final_jacobian=True))
+    assert plain.converged and kept.converged, (plain.message, kept.message)
+    assert kept.iterations == plain.iterations and calls["with"] == plain_calls - 1
+    exact = duffing_period(kept.evaluation.z0[0].item())
+    assert abs(kept.evaluation.period - exact) / exact < 1e-8
+    # the kept Jacobian is the previous iterate's: not the converged orbit's monodromy
+    assert not torch.equal(kept.evaluation.flow.monodromy, plain.evaluation.flow.monodromy)
+
+
+def test_kept_jacobian_is_refused_with_stability_detection():
+    from torchnnm.continuation import ContinuationConfig
+
+    with pytest.raises(ValueError, match="reuse_final_jacobian"):
+        ContinuationConfig(newton=NewtonConfig(reuse_final_jacobian=True))

@@ -91,6 +91,9 @@ def _build_parser() -> argparse.ArgumentParser:
                           help="points per followed tongue (with --follow-tongues)")
     backbone.add_argument("--no-detection", action="store_true",
                           help="skip Floquet stability and bifurcation detection")
+    backbone.add_argument("--reuse-final-jacobian", action="store_true",
+                          help="with --no-detection: a converged point keeps its last Newton iterate's "
+                               "Jacobian (one monodromy integration less per point)")
     backbone.add_argument("--resonance-max-ratio", type=float, default=DetectionConfig().resonance_max_ratio,
                           help="follow the multiplier pairs of the coupled linear modes up to this frequency "
                                "ratio to the NNM, to find k:1 internal resonances narrower than a step (0: off)")
@@ -139,7 +142,8 @@ def _run_backbone(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     model = load_model(_resolve_model(args.model))
     config = ContinuationConfig(
-        newton=NewtonConfig(tol=args.tol, max_iterations=args.max_iterations),
+        newton=NewtonConfig(tol=args.tol, max_iterations=args.max_iterations,
+                            reuse_final_jacobian=args.reuse_final_jacobian),
         step=StepSizeConfig(ds=args.ds, ds_min=min(args.ds_min, args.ds), ds_max=max(args.ds_max, args.ds)),
         stop=StopConfig(energy_max=args.energy_max, energy_min=args.energy_min,
                         freq_min_hz=args.freq_min, freq_max_hz=args.freq_max, max_points=args.max_points),

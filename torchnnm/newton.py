@@ -33,12 +33,18 @@ class NewtonConfig:
     max_stalls : stop early after this many corrections that did not reduce the residual
         (a Newton iteration that converges at all contracts quickly; waiting longer only costs
         integrations before the step-size controller retries with a smaller step)
+    reuse_final_jacobian : after each correction integrate the trajectory alone first; if it has
+        converged, keep the Jacobian (and monodromy) of the last iterate, one correction away,
+        instead of integrating the tangents again (saves one monodromy per converged point; the
+        tolerance on the residual is unchanged). Not with Floquet stability, which needs the
+        monodromy of the converged orbit itself.
     """
 
     tol: float = 1e-6
     max_iterations: int = 8
     divergence_factor: float = 1e3
     max_stalls: int = 2
+    reuse_final_jacobian: bool = False
 
     def __post_init__(self) -> None:
         if not self.tol > 0:
@@ -174,6 +180,13 @@ def correct(
         if not period > 0:
             return CorrectionResult(False, evaluation, iteration + 1, tuple(history), n_rhs,
                                     f"the correction made the period non-positive ({period:.3g} s)")
+        if config.reuse_final_jacobian:
+            trial = problem.evaluate(z0, period, jacobian_of=evaluation)
+            n_rhs += trial.flow.n_rhs_evals
+            if trial.relative_residual < config.tol and abs(float(_scaled_residual(trial, scaling)[-1])) < config.tol:
+                history.append(trial.relative_residual)
+                return CorrectionResult(True, trial, iteration + 1, tuple(history), n_rhs,
+                                        "converged (Jacobian of the last iterate kept)")
         evaluation = problem.evaluate(z0, period)
         n_rhs += evaluation.flow.n_rhs_evals
     return CorrectionResult(False, evaluation, config.max_iterations, tuple(history), n_rhs,

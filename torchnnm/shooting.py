@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import abc
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 
@@ -134,8 +134,18 @@ class ShootingProblem:
         """The same problem with another phase condition."""
         return ShootingProblem(self.flow, phase, fractions=self.fractions)
 
-    def evaluate(self, z0: torch.Tensor, period: float) -> ShootingEvaluation:
-        """Integrate one period with the monodromy and assemble residuals and Jacobian."""
+    def evaluate(self, z0: torch.Tensor, period: float, *,
+                 jacobian_of: ShootingEvaluation | None = None) -> ShootingEvaluation:
+        """Integrate one period with the monodromy and assemble residuals and Jacobian.
+
+        With ``jacobian_of`` only the trajectory is integrated and that evaluation's Jacobian and
+        monodromy are kept (see :attr:`~torchnnm.newton.NewtonConfig.reuse_final_jacobian`).
+        """
+        if jacobian_of is not None:
+            flow = self.flow.evaluate(z0, period, with_monodromy=False, fractions=self.fractions)
+            flow = replace(flow, monodromy=jacobian_of.flow.monodromy)
+            return ShootingEvaluation(z0=z0, period=float(period), residual=flow.z_end - z0,
+                                      phase=self.phase.value(z0), jacobian=jacobian_of.jacobian, flow=flow)
         flow = self.flow.evaluate(z0, period, with_monodromy=True, fractions=self.fractions)
         size = z0.shape[0]
         jacobian = torch.zeros(size + 1, size + 1, dtype=z0.dtype)
