@@ -44,6 +44,9 @@ class DetectionConfig:
         multiplier pairs of the linear modes up to this frequency ratio to the NNM (0: no watch)
     resonance_coupling_tol : ... and only those that receive at least this share (relative to the
         largest) of the nonlinear force of the branch's first orbit
+    ns_locate_tol : ``locate_tol`` of Neimark-Sacker events (Krein collisions): they are bisected
+        on the multiplier count, each halving costs a corrected point with its multipliers, and no
+        branch is switched there (on the aircraft a 1e-5 bracket took ~15 halvings per event)
     """
 
     enabled: bool = True
@@ -51,8 +54,11 @@ class DetectionConfig:
     max_bisections: int = 30
     resonance_max_ratio: float = 11.5
     resonance_coupling_tol: float = 1e-3
+    ns_locate_tol: float = 1e-3
 
     def __post_init__(self) -> None:
+        if not self.ns_locate_tol > 0:
+            raise ValueError(f"ns_locate_tol must be positive, got {self.ns_locate_tol}")
         if self.resonance_max_ratio < 0:
             raise ValueError(f"resonance_max_ratio must be >= 0 (0 = no watch), got {self.resonance_max_ratio}")
         if not 0 < self.resonance_coupling_tol <= 1:
