@@ -15,8 +15,9 @@ Needs the model files written by ``experiments/aircraft_build.py``. Prints
    tongue (its frequency locks within 0.05 % of a third of the coupled mode just below three
    times the NNM frequency: the continuation follows the family into the tongue, as in the
    seed's Fig. 11), and ``--tongue-points`` further points along the tongue; run twice: without
-   stability analysis (the computation the seed timed: shooting and continuation) and with
-   Floquet stability, event detection, the internal-resonance watch and event localisation,
+   stability analysis (the computation the seed timed: shooting and continuation; each converged
+   point keeps the Jacobian of its last Newton iterate, ``NewtonConfig.reuse_final_jacobian``) and
+   with Floquet stability, event detection, the internal-resonance watch and event localisation,
 
 and as its last two lines ``... backbone_detect_s=<median> tongue_detect_s=<median>`` (with
 detection) and ``backbone_s=<median> tongue_s=<median> dofs=<n>`` (without; ``nan`` when the
@@ -51,7 +52,7 @@ from torchnnm.integrators import ModalSplittingIntegrator
 from torchnnm.integrators.base import state_scale
 from torchnnm.io import load_model
 from torchnnm.model import StructuralModel
-from torchnnm.newton import UnknownScaling, scaled_jacobian
+from torchnnm.newton import NewtonConfig, UnknownScaling, scaled_jacobian
 from torchnnm.shooting import ShootingProblem, VelocityPhase
 from torchnnm.resonance import ResonanceWatch
 
@@ -124,6 +125,8 @@ def main() -> None:
     parser.add_argument("--drift-tol", type=float, default=1e-2,
                         help="trivial-multiplier drift up to which events are detected (see docstring)")
     parser.add_argument("--tongue-points", type=int, default=10, help="points followed along the tongue")
+    parser.add_argument("--skip-detection-run", action="store_true",
+                        help="time only the backbone and tongue without stability analysis")
     args = parser.parse_args()
     torch.set_num_threads(1)
     if not args.model.is_file():
@@ -181,9 +184,11 @@ def main() -> None:
           f"i.e. near {tongue_hz:.4f} Hz")
     start = linear_mode_start(model, mode)
     problem = ShootingProblem(Flow(model, integrator), VelocityPhase(start.phase_dof, model.n_dofs))
-    results = {}
-    for detection in (False, True):
-        config = ContinuationConfig(floquet=FloquetConfig(drift_tol=args.drift_tol),
+    results = {True: (math.nan, math.nan)}
+    for detection in (False,) if args.skip_detection_run else (False, True):
+        # without stability analysis the converged point may keep the last iterate's Jacobian
+        config = ContinuationConfig(newton=NewtonConfig(reuse_final_jacobian=not detection),
+                                    floquet=FloquetConfig(drift_tol=args.drift_tol),
                                     detection=DetectionConfig(enabled=detection),
                                     stop=StopConfig(max_points=400))
         runs = [backbone_and_tongue(problem, start, config, tongue_hz, args.tongue_points)
