@@ -138,17 +138,16 @@ def locate_resonance(
     if best.floquet is None:  # shrunk without multipliers: the root is re-corrected with them
         best = probe_at(sigma_best, best.y, True) or best
     name = watch.describe(position, a.freq_hz)
-    if best.floquet is not None and best.floquet.multipliers.size:
-        closest = float(np.abs(best.floquet.multipliers - 1).min())
-        if closest > PASSAGE_TOL:
-            return None
+    closest = (float(np.abs(best.floquet.multipliers - 1).min())
+               if best.floquet is not None and best.floquet.multipliers.size else None)
+    if closest is not None and closest > PASSAGE_TOL:
+        return None
     if best.floquet is not None and a.floquet is not None and best.floquet.n_positive != a.floquet.n_positive:
         leave = shrink_bracket("bp", a, best, 0.0, sigma_best, probe_at, scale=scale, config=config)
         return event_at(leave.high_probe, "bp", leave.status,
                         f"multiplier pair of {name} left the unit circle at +1 (internal resonance)",
                         a, b, after_point=after_point)
-    closest_text = (f"; closest multiplier |mu - 1| = {closest:.1e}"
-                    if best.floquet is not None and best.floquet.multipliers.size else "")
+    closest_text = "" if closest is None else f"; closest multiplier |mu - 1| = {closest:.1e}"
     return event_at(best, "bp", root.status,
                     f"multiplier pair of {name} passed +1 (internal resonance; unstable stretch, "
                     f"if any, narrower than locate_tol{closest_text})", a, b, after_point=after_point)
