@@ -20,6 +20,7 @@ from torchnnm.integrators import TorchdiffeqIntegrator
 from torchnnm.io import load_model
 from torchnnm.resonance import ResonanceWatch
 from torchnnm.shooting import ShootingProblem, VelocityPhase
+from torchnnm.tongues import follow_branch_points
 
 NARROW = """
 [model]
@@ -62,11 +63,11 @@ def narrow_branch(tmp_path_factory):
     problem = ShootingProblem(flow, VelocityPhase(start.phase_dof, 2))
     config = ContinuationConfig(stop=StopConfig(energy_max=0.03, max_points=60))
     continuation = Continuation(problem, start.z0, start.period, config)
-    return path, list(continuation)
+    return path, list(continuation), continuation
 
 
 def test_the_watch_reports_the_tongue_between_the_points_that_bracket_it(narrow_branch):
-    path, points = narrow_branch
+    path, points, _ = narrow_branch
     f2_over_3 = np.sqrt(np.linalg.eigvalsh([[1.05, -0.05], [-0.05, 9.65]])[1]) / (2 * np.pi) / 3
     events = [e for p in points for e in p.events]
     assert len(events) == 1, [(e.type, e.detail) for e in events]  # the counts saw nothing
@@ -86,3 +87,35 @@ def test_the_watch_reports_the_tongue_between_the_points_that_bracket_it(narrow_
     assert abs(orbit.freq_hz - f2_over_3) / f2_over_3 < 2e-4
     assert abs(np.trace(monodromy) - 4.0) < 1e-4
 
+
+
+def test_the_tongue_is_followed_from_the_resonance_by_a_seeded_jump(narrow_branch):
+    """Both sides of the 3:1 tongue, started at the located resonance, against scipy's orbits.
+
+    The tongue lies at f_2 / 3 while mode 2 takes up energy; the reference (scipy DOP853, via
+    tests/reference.py) re-converges every tongue point at its energy from a perturbed start and
+    checks the periodicity of our orbit with its own integrator.
+    """
+    path, points, parent = narrow_branch
+    f2_over_3 = np.sqrt(np.linalg.eigvalsh([[1.05, -0.05], [-0.05, 9.65]])[1]) / (2 * np.pi) / 3
+    model = load_model(path)
+    events = [e for p in points for e in p.events]
+    config = ContinuationConfig(stop=StopConfig(energy_max=0.08, max_points=8))
+    branches = list(follow_branch_points(parent, events, config, max_points=8))
+    assert [b.side for b in branches] == [1, -1] and all(b.event.mode == 2 for b in branches)
+    ref_model = reference.read_model(path)
+    shapes = model.linear_modes().shapes
+    for branch in branches:
+        assert len(branch.points) >= 4 and branch.points[-1].energy > 3 * branch.event.energy
+        for point in branch.points:
+            z0 = point.z0.numpy()
+            assert abs(point.freq_hz - f2_over_3) < 5e-5 * f2_over_3  # the event is 1.2e-3 off
+            end = reference.flow(ref_model, z0, point.period)[0]
+            assert np.linalg.norm(end - z0) < 1e-6 * np.linalg.norm(z0)
+            orbit = reference.orbit_at_energy(ref_model, z0 * (1 + 1e-3), point.period, point.energy)
+            assert abs(orbit.freq_hz - point.freq_hz) < 1e-7 * point.freq_hz
+        # mode 2 takes up the energy: modal amplitude grows, with the side's sign
+        q2 = np.array([shapes[:, 1] @ model.mass.numpy() @ p.z0[:2].numpy() for p in branch.points])
+        q1 = shapes[:, 0] @ model.mass.numpy() @ branch.points[-1].z0[:2].numpy()
+        assert np.all(np.diff(np.abs(q2)) > 0) and abs(q2[-1]) > 0.5 * abs(q1)
+        assert np.sign(q2[-1] * q1) == -branch.side

@@ -96,6 +96,8 @@ class Event:
     multipliers_before / multipliers_after : non-trivial multipliers at the bracket ends
     z0 : the located orbit;  tangent : scaled direction of the parent branch there (branch
         switching starts along the null vector orthogonal to it)
+    mode : 1-based number of the linear mode an internal resonance is with (the watch's); ``None``
+        for events found on the multiplier counts
     """
 
     type: EventType
@@ -110,6 +112,7 @@ class Event:
     multipliers_after: np.ndarray
     z0: torch.Tensor
     tangent: torch.Tensor
+    mode: int | None = None
 
 
 @dataclass(frozen=True)
@@ -200,7 +203,7 @@ def locate(
 
 
 def event_at(best: Probe, type_name: EventType, status: Literal["located", "guess"], detail: str,
-             a: Probe, b: Probe, *, after_point: int) -> Event:
+             a: Probe, b: Probe, *, after_point: int, mode: int | None = None) -> Event:
     """The event at probe ``best`` of the bracket ``(a, b)``."""
     return Event(
         type=type_name,
@@ -217,6 +220,7 @@ def event_at(best: Probe, type_name: EventType, status: Literal["located", "gues
         # At a branch point the null space is two-dimensional and the SVD picks either null
         # vector; the parent branch's direction is the one from the start of the bracket.
         tangent=a.tangent if type_name != "fold" else best.tangent,
+        mode=mode,
     )
 
 

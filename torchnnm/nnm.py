@@ -253,7 +253,8 @@ def _follow_tongues(
             tongues.append(tongue)
             if tongue.number in writers:
                 writers[tongue.number].write_meta(stop_reason=tongue.stop_reason, complete=True,
-                                                  branch_point_energy=tongue.event.energy)
+                                                  branch_point_energy=tongue.event.energy,
+                                                  event=tongue.event.detail, side=tongue.side)
     finally:
         for writer in writers.values():
             writer.close()

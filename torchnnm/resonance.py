@@ -146,8 +146,9 @@ def locate_resonance(
         leave = shrink_bracket("bp", a, best, 0.0, sigma_best, probe_at, scale=scale, config=config)
         return event_at(leave.high_probe, "bp", leave.status,
                         f"multiplier pair of {name} left the unit circle at +1 (internal resonance)",
-                        a, b, after_point=after_point)
+                        a, b, after_point=after_point, mode=int(watch.numbers[position]))
     closest_text = "" if closest is None else f"; closest multiplier |mu - 1| = {closest:.1e}"
     return event_at(best, "bp", root.status,
                     f"multiplier pair of {name} passed +1 (internal resonance; unstable stretch, "
-                    f"if any, narrower than locate_tol{closest_text})", a, b, after_point=after_point)
+                    f"if any, narrower than locate_tol{closest_text})", a, b, after_point=after_point,
+                    mode=int(watch.numbers[position]))

@@ -12,6 +12,7 @@ import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
 
+import numpy as np
 import torch
 
 from ..events import Event, Probe, detect, locate
@@ -214,6 +215,62 @@ class Continuation:
         branch = direction * branch / branch.norm()
         point = self._point(result, 0, branch, 0.0, 0.0, result.n_rhs_evals, 0, scaling)
         return ContinuationState(point, self.config.step.ds, scaling, at_branch_point=True)
+
+    def tongue_state(self, event: Event, *, energy_share: float, sign: int = 1) -> ContinuationState | None:
+        """Start of the internal-resonance tongue at the resonance ``event`` (``event.mode`` set).
+
+        A k:1 tongue is a family at nearly the fixed frequency ``f_j / k`` along which mode ``j``
+        takes up energy (``f_j`` its Floquet frequency on the backbone). Where the passage of the
+        mode's multiplier pair through +1 is imperfect, the tongue does not meet the backbone and no
+        null vector points onto it, so the start is a jump: the located orbit plus ``sign`` times
+        mode ``j``'s mass-normalised shape with the potential energy ``energy_share * E``
+        (``1/2 w_j^2 a^2``), corrected at the period ``k / f_j`` (the corrector's extra row fixes
+        the period). ``f_j = (k + theta / 2 pi) / T`` comes from the rotation ``theta`` of the
+        mode's block of the monodromy at the event (:class:`~torchnnm.resonance.ResonanceWatch`).
+        Returns ``None`` when that does not converge, or converges back onto an orbit with less
+        than a quarter of the seeded modal amplitude (the backbone). The tangent there points to
+        growing energy.
+        """
+        if event.mode is None:
+            raise ValueError(f"tongue_state needs a resonance event with its mode, got {event.type!r}: {event.detail}")
+        if not energy_share > 0 or sign not in (1, -1):
+            raise ValueError(f"energy_share must be > 0 and sign +1 or -1, got {energy_share}, {sign}")
+        if self.scaling is None:
+            raise ValueError("tongue_state needs a continuation that has produced its first point")
+        model, scaling, n = self.problem.model, self.scaling, self.problem.model.n_dofs
+        watch = self._watch
+        if watch is None or event.mode not in watch.numbers:
+            raise ValueError(f"mode {event.mode} of the event is not watched on this branch")
+        position = int(np.flatnonzero(watch.numbers == event.mode)[0])
+        at_event = self.problem.evaluate(event.z0, event.period)
+        sine, cosine = watch.rotation(at_event.flow.monodromy)
+        theta = math.atan2(float(sine[position]), float(cosine[position]))
+        ratio = round(float(watch.freq_hz[position]) * event.period)
+        period = event.period * ratio / (ratio + theta / (2.0 * math.pi))
+        modes = model.linear_modes()
+        shape = torch.as_tensor(modes.shapes[:, event.mode - 1])
+        amplitude = math.sqrt(2.0 * energy_share * event.energy) / float(modes.omega[event.mode - 1])
+        seed = event.z0.clone()
+        seed[:n] += sign * amplitude * shape
+        problem = self.problem.with_phase(self.problem.phase.anchored(seed, model))
+        fixed_period = torch.zeros(2 * n + 1, dtype=seed.dtype)
+        fixed_period[-1] = 1.0
+        result = correct(problem, seed, period, scaling=scaling, config=self.config.newton,
+                         tangent=fixed_period)
+        if not result.converged:
+            logger.info("tongue seed at %.4g J (mode %d, sign %+d) did not converge: %s",
+                        event.energy, event.mode, sign, result.message)
+            return None
+        mass_shape = model.mass.mv(shape)
+        taken = abs(float(mass_shape @ (result.evaluation.z0[:n] - event.z0[:n])))
+        if taken < 0.25 * amplitude:
+            logger.info("tongue seed at %.4g J (mode %d) fell back onto the backbone (modal amplitude "
+                        "%.3g of %.3g seeded)", event.energy, event.mode, taken, amplitude)
+            return None
+        tangent = self._tangent(result.evaluation, scaling, previous=None)
+        spent = at_event.flow.n_rhs_evals + result.n_rhs_evals
+        point = self._point(result, 0, tangent, 0.0, 0.0, spent, 0, scaling)
+        return ContinuationState(point, self.config.step.ds, scaling)
 
     def _tangent(
         self, evaluation: ShootingEvaluation, scaling: UnknownScaling, previous: torch.Tensor | None
