@@ -3,7 +3,9 @@
 For every hidden type of :data:`torchnnm.diagnose.synthetic.HIDDEN_TYPES` and ``--seeds`` seeds
 (odd seeds with 2 % random spring errors in the nominal model), a case is drawn, diagnosed and
 scored: type right, location right (connection, or mode for a damping error), relative error of
-the fitted amplitude parameter, validation gap shrunk.
+the fitted amplitude parameter, validation gap shrunk. A hidden ``none`` with linear errors has the
+nominal model's own spring errors as its only discrepancy: naming ``none`` or a linear error type
+(at any location, the errors are spread over every spring) is right there, a nonlinear type wrong.
 
 Usage: ``python benchmarks/diagnose_study.py [--seeds 3] [--out DIR]`` (about a minute per case
 on 2 loaded cores).
@@ -26,6 +28,7 @@ TRUTH_KEY = {"cubic_stiffness": ("k3", "k3"), "quadratic_stiffness": ("coefficie
              "clearance": ("stiffness", "stiffness"), "friction": ("force", "force"),
              "nonlinear_damping": ("c", "c"), "linear_stiffness_error": ("k", "k"),
              "linear_damping_error": ("dzeta", "dzeta")}
+LINEAR_ANSWERS = ("none", "linear_stiffness_error", "linear_damping_error")
 
 
 def run_study(folder: Path, seeds_per_type: int = 3, types: tuple[str, ...] = HIDDEN_TYPES) -> dict:
@@ -40,7 +43,11 @@ def run_study(folder: Path, seeds_per_type: int = 3, types: tuple[str, ...] = HI
             report = diagnose(case.model_path, case.campaign_path, folder / f"{kind}_{seed}" / "out", progress=False)
             named = report["effect"]["type"]
             confusion[kind][named] = confusion[kind].get(named, 0) + 1
-            if kind == "linear_damping_error":
+            linear_only = kind == "none" and s % 2 == 1
+            type_ok = named in LINEAR_ANSWERS if linear_only else named == kind
+            if linear_only:
+                location_ok = type_ok
+            elif kind == "linear_damping_error":
                 location_ok = named == kind and report["effect"].get("mode") == case.truth.mode + 1
             else:
                 location_ok = sorted(report["effect"]["dofs"]) == sorted(case.truth.dofs)
@@ -51,9 +58,12 @@ def run_study(folder: Path, seeds_per_type: int = 3, types: tuple[str, ...] = HI
                 truth = truth[0] if isinstance(truth, list) else truth
                 error = abs(report["effect"]["parameters"][report_key] / truth - 1.0)
             val = report["validation"]
-            shrink = val["gap_after"] < val["gap_before"] if kind != "none" else report["effect"]["type"] == "none"
+            if kind != "none":
+                shrink = val["gap_after"] < val["gap_before"]
+            else:
+                shrink = type_ok and val["gap_after"] <= val["gap_before"]
             cases.append({"type": kind, "seed": seed, "linear_error": bool(s % 2), "named": named,
-                          "location_ok": bool(location_ok), "parameter_error": error,
+                          "type_ok": bool(type_ok), "location_ok": bool(location_ok), "parameter_error": error,
                           "validation_before": val["gap_before"], "validation_after": val["gap_after"],
                           "validation_shrinks": bool(shrink), "seconds": time.perf_counter() - began})
             print(f"{kind:24s} seed {seed:4d} lin.err {bool(s % 2)!s:5s} -> {named:24s} loc {location_ok!s:5s} "
@@ -64,7 +74,7 @@ def run_study(folder: Path, seeds_per_type: int = 3, types: tuple[str, ...] = HI
     return {
         "confusion": confusion,
         "counts": {t: seeds_per_type for t in types},
-        "type_rate": sum(c["named"] == c["type"] for c in cases) / n,
+        "type_rate": sum(c["type_ok"] for c in cases) / n,
         "location_rate": sum(c["location_ok"] for c in cases) / n,
         "validation_shrink_rate": sum(c["validation_shrinks"] for c in cases) / n,
         "median_parameter_error": float(np.median(errors)) if errors else float("nan"),

@@ -119,7 +119,8 @@ def main() -> None:
     modes = linear_model(args.data, args.out / "f16_linear.toml")
     manifest = args.out / "campaign" / "campaign.toml"
     campaign(args.data, manifest)
-    config = DiagnoseConfig(band=(6.0, 9.8), transient=5.0, substeps=2, max_iterations=4)
+    # The windows are cut from the middle of a sweep: simulated from their measured first state.
+    config = DiagnoseConfig(band=(6.0, 9.8), transient=5.0, initial_state="measured", substeps=2, max_iterations=4)
     first = diagnose(args.out / "f16_linear.toml", manifest, args.out / "pass1", config)
     # "Clearance and friction": a second pass on the updated model looks for a further effect.
     report = diagnose(args.out / "pass1" / "model_updated.toml", manifest, args.out, config)
@@ -129,7 +130,7 @@ def main() -> None:
         report[key] = first[key]
     report["validation"] = {"gap_before": first["validation"]["gap_before"], "gap_after": report["validation"]["gap_after"],
                             "gap_after_pass1": first["validation"]["gap_after"]}
-    sim = SimulationConfig(config.band, config.substeps, config.transient)
+    sim = SimulationConfig(config.band, config.substeps, config.transient, config.initial_state)
     linear = e_rms(args.out / "f16_linear.toml", manifest, sim)
     updated = e_rms(args.out / "model_updated.toml", manifest, sim)
     report["f16"] = {

@@ -241,4 +241,8 @@ def test_confusion_matrix_over_many_seeds(tmp_path):
     assert study["location_rate"] >= 0.85
     assert study["validation_shrink_rate"] >= 0.85
     assert study["median_parameter_error"] < 0.05
-    assert study["confusion"]["none"]["none"] == study["counts"]["none"]
+    # the negative controls: noise only answers none; with the nominal model's linear errors, never
+    # a nonlinear effect
+    controls = [c for c in study["cases"] if c["type"] == "none"]
+    assert all(c["named"] == "none" for c in controls if not c["linear_error"])
+    assert all(c["named"] in ("none", "linear_stiffness_error", "linear_damping_error") for c in controls)

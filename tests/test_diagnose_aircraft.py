@@ -53,14 +53,8 @@ def test_the_modal_models_keep_the_aircraft_modes_and_tank_springs(aircraft):
     assert all(0.05 < share < 1.0 for share in case.residual_flexibility)
 
 
-# Known failure, tracked in issue 6 (notes/issue-6.md): on the retuned airframe the 30-mode modal
-# model at the chosen sensors is badly conditioned (cond(M) = 5.7e8) and 1 % measurement noise
-# leaves a 0.47 gap at the lowest level (0.008 without noise), so the diagnosis names a clearance at
-# one connection instead of the four cubic springs. strict: the marker must go once this is fixed.
-KNOWN_FAILURE = pytest.mark.xfail(strict=True, reason="issue 6: noise swamps the ill-conditioned modal model")
 
 
-@KNOWN_FAILURE
 def test_softening_cubic_stiffness_is_named_at_the_tank_connections(aircraft):
     case, report, updated = aircraft
     effect = report["effect"]
@@ -68,12 +62,12 @@ def test_softening_cubic_stiffness_is_named_at_the_tank_connections(aircraft):
     assert {tuple(pair) for pair in effect["connections"]} == set(case.connections)
     assert effect["parameters"]["k3"] == pytest.approx(CONFIG.k3, rel=0.05)
     assert len(updated.elements) == 4 and all(float(e.k3) == effect["parameters"]["k3"] for e in updated.elements)
-    # 1 % measurement noise: the updated model is at the noise floor on runs it was not fitted to.
-    assert report["validation"]["gap_before"] > 0.3
-    assert report["validation"]["gap_after"] < 0.03
+    # 1 % measurement noise: the updated model is at the noise floor on runs it was not fitted to
+    # (the nominal model's gap at the lowest level, nearly linear, is 0.015).
+    assert report["validation"]["gap_before"] > 0.2
+    assert report["validation"]["gap_after"] < 0.01
 
 
-@KNOWN_FAILURE
 def test_updated_wing_torsion_backbone_matches_the_truth(aircraft):
     """Truth (four hidden springs) against the updated model, as functions of the first connection's
     first-harmonic deformation, up to the linear model's top-level peak deformation."""

@@ -7,6 +7,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .screening import METHODS
+from .simulate import INITIAL_STATES
 from .workflow import DiagnoseConfig, diagnose
 
 
@@ -25,12 +27,20 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--substeps", type=int, default=2, help="RK4 steps per sample interval (default 2)")
     parser.add_argument("--transient", type=float, default=0.0,
                         help="seconds at the start of each run left out of the comparison (default 0)")
+    parser.add_argument("--initial-state", choices=INITIAL_STATES, default="rest",
+                        help="state each run is simulated from: 'rest' (records that start before the "
+                             "excitation; default) or 'measured' (the first reconstructed state, on the modes "
+                             "near the band)")
     parser.add_argument("--location", action="append", metavar="DOF[,DOF][;DOF[,DOF]...]",
                         help="candidate location, one DOF label (to ground) or two comma-separated; several "
                              "such connections separated by ';' are a group of identical joints sharing one "
                              "effect; repeatable (default: every connection of the stiffness matrix)")
     parser.add_argument("--min-improvement", type=float, default=0.01,
-                        help="smallest equation-error reduction for an effect to be added (default 0.01)")
+                        help="smallest reduction of the screening residual for an effect to be added (default 0.01)")
+    parser.add_argument("--screening", choices=METHODS + ("auto",), default="auto",
+                        help="residual the candidate effects are ranked on: 'output' (the response residual), "
+                             "'equation' (the equation error of the measured states) or 'auto' (default: "
+                             "equation unless cond(M) > 1e6)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
     parser.set_defaults(handler=run)
     return parser
@@ -48,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         config = DiagnoseConfig(
             band=None if args.band is None else (args.band[0], args.band[1]), substeps=args.substeps,
-            transient=args.transient, locations=locations, min_improvement=args.min_improvement,
+            transient=args.transient, initial_state=args.initial_state,
+            screening=args.screening, locations=locations, min_improvement=args.min_improvement,
         )
         report = diagnose(args.model, args.campaign, args.out, config, progress=False if args.quiet else None)
     except (ValueError, KeyError) as err:

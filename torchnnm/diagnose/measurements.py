@@ -4,7 +4,7 @@ A campaign run holds a force channel at each excitation DOF and response channel
 velocity or acceleration) at model DOF labels. For the comparison every run is band-limited to the
 analysis band ``[f_low, f_high]`` [Hz]; where every model DOF carries a response channel, the full
 state ``x, v, a`` is reconstructed by spectral integration / differentiation in that band (the
-restoring-force-surface practice, seed Eq. 14-15), which the equation-error screening needs.
+restoring-force-surface practice, seed Eq. 14-15), on which the screening evaluates candidate forces.
 """
 from __future__ import annotations
 
@@ -29,7 +29,10 @@ class MeasuredRun:
     level : free-text level; amplitude : force RMS [N] (orders the levels)
     use : ``"estimation"`` or ``"validation"``
     sample_rate : [Hz]
-    force : (T, n) external force on the model DOFs [N], band-limited
+    excitation : (T, n) external force on the model DOFs as recorded [N]: what simulations are
+        driven by (band-limiting the force before simulating it leaks out-of-band transients, the
+        sweep's onset and the record's wrap-around, into the band)
+    force : (T, n) the same, band-limited (the Find stage's and the equation-error screening's force)
     channels : response channels; response : (n_channels, T) band-limited measurement [SI]
     states : ``(x, v, a)`` each (T, n) [m, m/s, m/s^2], or ``None`` when some DOF is unmeasured
     """
@@ -39,6 +42,7 @@ class MeasuredRun:
     amplitude: float
     use: str
     sample_rate: float
+    excitation: np.ndarray
     force: np.ndarray
     channels: tuple[Channel, ...]
     response: np.ndarray
@@ -115,11 +119,12 @@ def prepare_runs(
             skipped.append(f"{run.file}: needs a force channel and at least one response channel")
             continue
         fs = record.sample_rate
-        force = band_limit(force.T, fs, band).T
+        excitation, force = force, band_limit(force.T, fs, band).T
         response = band_limit(np.asarray(rows), fs, band)
         states = _states(model, channels, np.asarray(rows), fs, band)
         amplitude = float(np.sqrt(np.mean(force**2, axis=0)).max())
-        runs.append(MeasuredRun(run.file, run.level, amplitude, use, fs, force, tuple(channels), response, states))
+        runs.append(MeasuredRun(run.file, run.level, amplitude, use, fs, excitation, force, tuple(channels),
+                                response, states))
     if not runs:
         raise ValueError(f"campaign {campaign.name!r}: no usable time-history run ({'; '.join(skipped)})")
     return runs, skipped, split

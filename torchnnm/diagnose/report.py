@@ -117,7 +117,9 @@ def write_report(
         f"# Model-discrepancy diagnosis: {Path(report['model']).name} against {Path(report['campaign']).name}",
         "",
         f"Split: {report['split']}. Analysis band {report['analysis_band_hz'][0]:.3g}-"
-        f"{report['analysis_band_hz'][1]:.3g} Hz. Gap metric: {report['gap_metric']}.",
+        f"{report['analysis_band_hz'][1]:.3g} Hz. Runs simulated from the {report['initial_state']} initial state. "
+        f"Candidates ranked on the {report['screening']} error ({report['screening_reason']}). "
+        f"Gap metric: {report['gap_metric']}.",
         "",
         "## 1. Find",
         "",
@@ -130,7 +132,7 @@ def write_report(
             f"{d['freq_simulated_hz']:.4f} | {d['freq_shift_rel']:+.4f} | {d['damping_change']:+.4f} | "
             f"{d['peak_ratio']:.3f} | {d['response_error']:.3f} | {d['significant']} | {d['kind']} |"
         )
-    lines += ["", "Localisation (equation-error RSS reduction of the best effect at each connection):", ""]
+    lines += ["", f"Localisation ({report['screening']}-error RSS reduction of the best effect at each connection):", ""]
     lines += [f"- {item['location']}: {item['rss_reduction']:.3f}" for item in report["localisation"]]
     lines += ["", "## 2. Name", "", "| rank | type | dofs | score | dBIC | RSS reduction | with linear background |",
               "|---|---|---|---|---|---|---|"]

@@ -1,13 +1,25 @@
-"""Name the effect: rank the candidate library by equation error, penalised for parameters (BIC).
+"""Name the effect: rank the candidate library by a linear least-squares residual, penalised for
+parameters (BIC).
 
-With every model DOF measured, the measured states give the residual force of the nominal model
+A candidate effect at unit amplitude is a force history ``g(t)`` computed on the measured motion
+(every model DOF measured). Its amplitude ``theta`` and the residual sum of squares come from a
+linear least-squares fit of one of two residuals (``method``):
 
-    r(t) = f(t) - M a(t) - C v(t) - K x(t) - f_nl(x, v)
+- ``"output"``: the weighted response residual of the Find stage,
+  ``(y_meas - y_model) / ||y_meas||`` per run and channel, whose mean square is the gap squared,
+  against the nominal linear model's response to ``-g`` (:mod:`torchnnm.diagnose.feedback`). The
+  noise is the measurement noise on the channels, as in the gap and the fit.
+- ``"equation"``: the equation error ``r(t) = f - M a - C v - K x - f_nl(x, v)``, a generalised
+  restoring force surface (seed Eq. 14), against ``g``; rows whitened as ``M^-1 r`` per DOF over
+  that DOF's acceleration RMS. It needs no simulation, but multiplies the noise on the reconstructed
+  states by the dynamic stiffness and the inverse mode-shape matrix at the sensors: on the aircraft
+  case (cond 2.4e4) the true effect explained only 1.4 % of it.
 
-(a generalised restoring force surface, seed Eq. 14). A candidate effect explains it when ``r``
-is close to ``theta * g(x, v)``, its force at unit amplitude: linear least squares, instantaneous
-for the whole library. Rows are whitened (``M^-1 r`` per DOF over that DOF's acceleration RMS).
-Each candidate is scored by the Bayesian information criterion ``N log(RSS / N) + p log N``, alone
+:func:`choose_method` picks one for ``"auto"`` (the default of the workflow).
+
+Each candidate is scored by the Bayesian information criterion ``N log(RSS / N) + p log N``, with
+``N`` the residual's independent samples (:func:`~torchnnm.diagnose.simulate.effective_samples`:
+the rows times the band's share of the sampled bandwidth, since both residuals are band-limited), alone
 and together with a *linear background* (stiffness changes at every connection and damping changes
 of every mode), so an effect is still found when the nominal model has linear errors of its own;
 scores are the BIC weights ``exp(-dBIC / 2)`` normalised over the library.
@@ -35,7 +47,33 @@ from .candidates import (
     candidate_specs,
     resolved_fixed,
 )
+from .feedback import LinearResponse
 from .measurements import MeasuredRun
+from .simulate import SimulationConfig, effective_samples, weighted_residuals
+
+METHODS = ("output", "equation")
+AUTO_CONDITION = 1e6  # cond(M) above which "auto" ranks on the output error
+
+
+def choose_method(model: StructuralModel, requested: str) -> tuple[str, str]:
+    """The screening method for ``requested`` (``"auto"`` or one of :data:`METHODS`) and why.
+
+    ``"auto"`` takes the equation error, which needs no simulation, unless ``cond(M)`` exceeds
+    :data:`AUTO_CONDITION`: a modal model ``M = (Phi Phi')^-1`` at near-dependent sensors amplifies
+    the noise on the reconstructed states by up to ``sqrt(cond(M))``. Measured: on the aircraft case
+    (cond 5.7e8) the true effect explained 1.4 % of the equation error and 99.96 % of the output
+    error; on the 4-DOF chain (cond 1.9) and the F-16 model (cond 1.7e4) the equation error named the
+    effects (the output error's columns are driven by band-limited states whose record edges wrap,
+    which confused linear stiffness errors on the chain).
+    """
+    if requested != "auto":
+        if requested not in METHODS:
+            raise ValueError(f"screening must be 'auto' or one of {METHODS}, got {requested!r}")
+        return requested, "as requested"
+    condition = float(np.linalg.cond(model.mass.numpy()))
+    if condition > AUTO_CONDITION:
+        return "output", f"auto: cond(M) = {condition:.2g} > {AUTO_CONDITION:.0e} amplifies the state noise"
+    return "equation", f"auto: cond(M) = {condition:.2g} <= {AUTO_CONDITION:.0e}"
 
 
 @dataclass(frozen=True)
@@ -79,6 +117,7 @@ class Screening:
     background: dict[str, Any]
     localisation: list[dict[str, Any]]
     n_rows: int
+    n_samples: float
     skipped_types: list[str] = field(default_factory=list)
 
 
@@ -142,43 +181,100 @@ class _Background:
         return cross / square, rss - cross * cross / square
 
 
+class _EquationError:
+    """Whitened equation error ``M^-1 r`` per DOF over its acceleration RMS (module docstring)."""
+
+    def __init__(self, model: StructuralModel, runs: Sequence[MeasuredRun], transient: float) -> None:
+        x, v, a, f = _stack(runs, transient)
+        with torch.no_grad():
+            existing = model.nonlinear_force(torch.as_tensor(x), torch.as_tensor(v)).numpy()
+        mass, damping, stiffness = (t.numpy() for t in (model.mass, model.damping, model.stiffness))
+        self.mass_inverse = model.mass_inverse.numpy()
+        self.whitening = 1.0 / np.sqrt(np.mean(a**2, axis=0)).clip(1e-300)
+        self.x, self.v = x, v
+        self.target = self._whiten(f - a @ mass.T - v @ damping.T - x @ stiffness.T - existing)
+
+    def _whiten(self, force: np.ndarray) -> np.ndarray:
+        return ((force @ self.mass_inverse.T) * self.whitening).reshape(-1)
+
+    def column(self, elements) -> np.ndarray:
+        return self._whiten(_force(elements, self.x, self.v))
+
+
+class _OutputError:
+    """The Find stage's weighted response residual against the linear responses to ``-g``."""
+
+    def __init__(
+        self, model: StructuralModel, runs: Sequence[MeasuredRun], simulated: Sequence[np.ndarray],
+        config: SimulationConfig,
+    ) -> None:
+        self.runs, self.config = list(runs), config
+        residual = weighted_residuals([torch.as_tensor(s) for s in simulated], runs, config)
+        self.target = -residual.numpy()
+        self.responses: dict[tuple, LinearResponse] = {}
+        for run in runs:
+            key = (run.n_samples, run.sample_rate, run.channels)
+            if key not in self.responses:
+                self.responses[key] = LinearResponse(model, run.channels, run.n_samples, run.sample_rate, config.band)
+        self.starts = [int(round(config.transient * run.sample_rate)) for run in runs]
+        self.scales = [np.sqrt(np.sum(run.response[:, start:] ** 2, axis=-1, keepdims=True)).clip(1e-300)
+                       for run, start in zip(runs, self.starts)]
+
+    def column(self, elements) -> np.ndarray:
+        parts = []
+        for run, start, scale in zip(self.runs, self.starts, self.scales):
+            force = _force(elements, run.states[0], run.states[1])
+            response = self.responses[(run.n_samples, run.sample_rate, run.channels)](-force)
+            parts.append((response[:, start:] / scale).reshape(-1))
+        return np.concatenate(parts)
+
+
 def screen(
     model: StructuralModel,
     runs: Sequence[MeasuredRun],
     locations: Sequence[Location],
+    config: SimulationConfig,
     *,
-    transient: float = 0.0,
+    method: str = "output",
+    simulated: Sequence[np.ndarray] | None = None,
 ) -> Screening:
-    """Score every candidate of the library at every location on the estimation ``runs``."""
+    """Score every candidate of the library at every location on the estimation ``runs``.
+
+    config : how the runs are simulated and compared (band, transient)
+    method : ``"output"`` (needs ``simulated``, the nominal model's band-limited responses
+        ``(n_channels, T)`` to ``runs``) or ``"equation"``
+    """
     if any(run.states is None for run in runs):
         raise ValueError("screening needs every model DOF measured in every estimation run")
-    x, v, a, f = _stack(runs, transient)
-    with torch.no_grad():
-        existing = model.nonlinear_force(torch.as_tensor(x), torch.as_tensor(v)).numpy()
-    mass, damping, stiffness = (t.numpy() for t in (model.mass, model.damping, model.stiffness))
-    mass_inverse = model.mass_inverse.numpy()
-    whitening = 1.0 / np.sqrt(np.mean(a**2, axis=0)).clip(1e-300)
-
-    def whiten(force: np.ndarray) -> np.ndarray:
-        return ((force @ mass_inverse.T) * whitening).reshape(-1)
-
-    target = whiten(f - a @ mass.T - v @ damping.T - x @ stiffness.T - existing)
+    if method not in METHODS:
+        raise ValueError(f"screening method must be one of {METHODS}, got {method!r}")
+    if method == "output":
+        if simulated is None:
+            raise ValueError("the output-error screening needs the nominal model's simulated responses")
+        residual = _OutputError(model, runs, simulated, config)
+        n_samples = effective_samples(runs, config)
+    else:
+        residual = _EquationError(model, runs, config.transient)
+        n_samples = effective_samples(runs, config, rows_per_sample=model.n_dofs)
+    x, v, _, _ = _stack(runs, config.transient)
+    column_of = residual.column
+    target = residual.target
     n_rows = target.size
-    log_n = math.log(n_rows)
+    log_n = math.log(n_samples)
 
     def bic(rss: float, p: int) -> float:
-        return n_rows * math.log(max(rss, 1e-300) / n_rows) + p * log_n
+        return n_samples * math.log(max(rss, 1e-300) / n_rows) + p * log_n
 
     rss_none = float(target @ target)
     n = model.n_dofs
     background_columns, background_names = [], []
     for location in locations:
         springs = [LinearSpring(n, member.indices(model), 1.0) for member in location.members]
-        background_columns.append(whiten(_force(springs, x, v)))
+        background_columns.append(column_of(springs))
         background_names.append((LINEAR_STIFFNESS, location, None))
     for mode in range(n):
         element = ModalDampingChange(model, [mode], [torch.tensor(1.0, dtype=torch.float64)])
-        background_columns.append(whiten(_force([element], x, v)))
+        background_columns.append(column_of([element]))
         background_names.append((LINEAR_DAMPING, None, mode))
     background_coefficients, _ = _fit(background_columns, target)
     p_background = len(background_columns)
@@ -205,7 +301,7 @@ def screen(
             for shape in shapes:
                 extra = {} if shape is None else {spec.shape[0]: shape}
                 elements = build_elements(model, spec, location, {spec.amplitude: 1.0, **extra}, fixed)
-                column = whiten(_force(elements, x, v))
+                column = column_of(elements)
                 p_own = 1 + (shape is not None)
                 alone, rss_alone = _fit([column], target)
                 for with_background, (coefficient, rss) in ((False, (float(alone[0]), rss_alone)),
@@ -235,4 +331,4 @@ def screen(
                           if kind == LINEAR_DAMPING],
     }
     localisation.sort(key=lambda item: -item["rss_reduction"])
-    return Screening(scored, background, localisation, n_rows)
+    return Screening(scored, background, localisation, n_rows, n_samples)

@@ -1,9 +1,16 @@
 """Simulate measured runs on a model with the measured excitation, and the response gap.
 
-The measured force (band-limited, sampled) is resampled by FFT to the RK4 half steps (exact for a
-band-limited signal), the model is integrated by :func:`torchnnm.gvt.integrate.integrate_sampled`
-(fixed-step RK4, all runs of equal length batched), and the sensor channels are read out and
-band-limited like the measurement. Everything stays in torch, so the simulated response is differentiable
+The force as recorded is resampled by FFT to the RK4 half steps, the model is integrated by
+:func:`torchnnm.gvt.integrate.integrate_sampled` (fixed-step RK4, all runs of equal length batched)
+from the run's initial state, and the sensor channels are read out and band-limited like the
+measurement.
+
+Initial state: ``"rest"`` (the default: a GVT record starts before the excitation) or
+``"measured"``, the state reconstructed from the band-limited channels at the first sample, projected
+onto the model's modes within 5 % of the band. The projection matters: a mode outside the band has
+no measured content, and the full inverse of the mode-shape matrix amplifies the noise by its
+condition number (2.4e4 on the aircraft case's 30 sensors), which made the response gap of an exact
+model 0.47 instead of the noise floor. Everything stays in torch, so the simulated response is differentiable
 with respect to element parameters held as tensors.
 """
 from __future__ import annotations
@@ -21,6 +28,8 @@ from ..model import StructuralModel
 from .measurements import MeasuredRun
 
 DTYPE = torch.float64
+INITIAL_STATES = ("rest", "measured")
+BAND_MARGIN = 0.05  # modes within this relative distance of the band carry a measured initial state
 
 
 @dataclass(frozen=True)
@@ -30,17 +39,21 @@ class SimulationConfig:
     band : analysis band [Hz] (measurement and simulation band-limited alike)
     substeps : RK4 steps per sample interval
     transient : seconds at the start of each run left out of the gap (initial-state mismatch)
+    initial_state : ``"rest"`` or ``"measured"`` (module docstring)
     """
 
     band: tuple[float, float]
     substeps: int = 2
     transient: float = 0.0
+    initial_state: str = "rest"
 
     def __post_init__(self) -> None:
         if not 0 <= self.band[0] < self.band[1]:
             raise ValueError(f"band must be (f_low, f_high) with 0 <= f_low < f_high [Hz], got {self.band}")
         if self.substeps < 1 or self.transient < 0:
             raise ValueError(f"substeps must be >= 1 and transient >= 0, got {self.substeps}, {self.transient}")
+        if self.initial_state not in INITIAL_STATES:
+            raise ValueError(f"initial_state must be one of {INITIAL_STATES}, got {self.initial_state!r}")
 
 
 def with_elements(model: StructuralModel, elements: Sequence[AbstractElement]) -> StructuralModel:
@@ -65,6 +78,19 @@ def _groups(runs: Sequence[MeasuredRun]) -> dict[tuple, list[int]]:
     return groups
 
 
+def measured_initial_state(model: StructuralModel, run: MeasuredRun, band: tuple[float, float]) -> np.ndarray:
+    """``[x0; v0]`` (2n,) [m, m/s]: the run's reconstructed first state, least-squares projected onto
+    the model's linear modes within ``BAND_MARGIN`` of ``band``; zeros without a reconstructed state."""
+    if run.states is None:
+        return np.zeros(2 * model.n_dofs)
+    modes = model.linear_modes()
+    near = (modes.freq_hz >= band[0] * (1 - BAND_MARGIN)) & (modes.freq_hz <= band[1] * (1 + BAND_MARGIN))
+    shapes = modes.shapes[:, near]
+    x0, v0 = run.states[0][0], run.states[1][0]
+    return np.concatenate([shapes @ np.linalg.lstsq(shapes, x0, rcond=None)[0],
+                           shapes @ np.linalg.lstsq(shapes, v0, rcond=None)[0]])
+
+
 def simulate_runs(
     model: StructuralModel, runs: Sequence[MeasuredRun], config: SimulationConfig
 ) -> list[torch.Tensor]:
@@ -73,14 +99,13 @@ def simulate_runs(
     n = model.n_dofs
     for (n_samples, fs, channels), members in _groups(runs).items():
         fine = 2 * config.substeps
-        forces = np.stack([runs[i].force for i in members], axis=1)  # (T, B, n)
+        forces = np.stack([runs[i].excitation for i in members], axis=1)  # (T, B, n)
         # Periodic FFT resampling to n_samples * fine points keeps the spacing exactly 1 / (fs * fine).
         table = torch.as_tensor(scipy.signal.resample(forces, n_samples * fine, axis=0), dtype=DTYPE)
         z0 = torch.zeros(len(members), 2 * n, dtype=DTYPE)
-        for b, i in enumerate(members):
-            if runs[i].states is not None:
-                z0[b, :n] = torch.as_tensor(runs[i].states[0][0])
-                z0[b, n:] = torch.as_tensor(runs[i].states[1][0])
+        if config.initial_state == "measured":
+            for b, i in enumerate(members):
+                z0[b] = torch.as_tensor(measured_initial_state(model, runs[i], config.band))
 
         def force(t: torch.Tensor, table: torch.Tensor = table, fs: float = fs, fine: int = fine) -> torch.Tensor:
             index = torch.round(t * fs * fine).long().clamp(0, table.shape[0] - 1)
@@ -129,6 +154,20 @@ def gap(simulated: Sequence[torch.Tensor], runs: Sequence[MeasuredRun], config: 
     residual = weighted_residuals(simulated, runs, config).detach()
     pairs = sum(len(run.channels) for run in runs)
     return float(residual.pow(2).sum().div(pairs).sqrt())
+
+
+def effective_samples(runs: Sequence[MeasuredRun], config: SimulationConfig, rows_per_sample: int | None = None) -> float:
+    """Independent samples in the band-limited residuals of ``runs``: each run's compared samples
+    (times its channels, or ``rows_per_sample``) times the band's share ``2 (f_high - f_low) / fs``
+    of the sampled bandwidth. A residual band-limited to that share has that many degrees of freedom,
+    so likelihoods and the BIC penalty count these, not the (correlated) samples."""
+    total = 0.0
+    for run in runs:
+        start = int(round(config.transient * run.sample_rate))
+        share = min(1.0, 2.0 * (config.band[1] - config.band[0]) / run.sample_rate)
+        rows = len(run.channels) if rows_per_sample is None else rows_per_sample
+        total += (run.n_samples - start) * rows * share
+    return total
 
 
 def run_gaps(simulated: Sequence[torch.Tensor], runs: Sequence[MeasuredRun], config: SimulationConfig) -> list[float]:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 import time
@@ -30,8 +31,16 @@ from .find import find_discrepancies
 from .fit import FitDiverged, FitResult, fit_parameters
 from .measurements import prepare_runs
 from .report import write_report
-from .screening import Hypothesis, screen
-from .simulate import SimulationConfig, gap, run_gaps, simulate_runs, with_elements
+from .screening import METHODS, Hypothesis, choose_method, screen
+from .simulate import (
+    INITIAL_STATES,
+    SimulationConfig,
+    effective_samples,
+    gap,
+    run_gaps,
+    simulate_runs,
+    with_elements,
+)
 from .update import write_updated_model
 
 GAP_METRIC = "normalised RMS response error over all runs"
@@ -43,9 +52,14 @@ class DiagnoseConfig:
 
     band : analysis band [Hz]; default ``(0.5 f_1, 0.45 fs)`` (``f_1`` the lowest model mode)
     substeps : RK4 steps per sample; transient : seconds left out at the start of each run
+    initial_state : ``"rest"`` (records that start before the excitation) or ``"measured"`` (records
+        cut from a longer test: the first reconstructed state on the modes near the band), see
+        :mod:`torchnnm.diagnose.simulate`
+    screening : residual the candidates are ranked on, ``"output"``, ``"equation"`` or ``"auto"``
+        (:func:`torchnnm.diagnose.screening.choose_method`)
     locations : candidate locations, each 1 or 2 DOF labels (a connection) or a tuple of such connections
         (a group of identical joints sharing one effect); default every connection of ``K``
-    min_improvement : smallest equation-error RSS reduction [-] for an effect to be added
+    min_improvement : smallest RSS reduction [-] of the screening residual for an effect to be added
     max_iterations : Levenberg-Marquardt iterations of the fit
     backbone : how the NNM backbone of the affected mode is continued (Show stage)
     """
@@ -53,6 +67,8 @@ class DiagnoseConfig:
     band: tuple[float, float] | None = None
     substeps: int = 2
     transient: float = 0.0
+    initial_state: str = "rest"
+    screening: str = "auto"
     locations: tuple[tuple[str, ...], ...] | None = None
     min_improvement: float = 0.01
     max_iterations: int = 8
@@ -66,6 +82,9 @@ class DiagnoseConfig:
                              f"{self.substeps}, {self.max_iterations}, {self.transient}")
         if not 0 <= self.min_improvement < 1:
             raise ValueError(f"min_improvement must be in [0, 1), got {self.min_improvement}")
+        if self.screening not in METHODS + ("auto",) or self.initial_state not in INITIAL_STATES:
+            raise ValueError(f"screening must be 'auto' or one of {METHODS} and initial_state one of "
+                             f"{INITIAL_STATES}, got {self.screening!r}, {self.initial_state!r}")
         for location in self.locations or ():
             Location.parse(location)
 
@@ -104,6 +123,13 @@ def _factory(model, hypothesis: Hypothesis):
     return make, keys, initial
 
 
+def _significant(fitted_gap: float, nominal_gap: float, n_parameters: int, runs, config: SimulationConfig) -> bool:
+    """Whether the fitted effect lowers the BIC of the response residual on ``runs``: the gap is the RMS
+    of the residual, whose independent samples :func:`effective_samples` counts."""
+    n = effective_samples(runs, config)
+    return n * math.log(fitted_gap**2 / nominal_gap**2) + n_parameters * math.log(n) < 0.0
+
+
 def diagnose(
     model_path: str | Path,
     campaign_path: str | Path,
@@ -124,7 +150,8 @@ def diagnose(
     campaign = read_campaign(campaign_path, dof_labels=model.dof_labels)
     fs = min(run.data.sample_rate for run in campaign.runs if hasattr(run.data, "sample_rate"))
     band = config.band or (0.5 * float(model.linear_modes().freq_hz[0]), 0.45 * fs)
-    sim_config = SimulationConfig(tuple(float(b) for b in band), config.substeps, config.transient)
+    sim_config = SimulationConfig(tuple(float(b) for b in band), config.substeps, config.transient,
+                                  config.initial_state)
     runs, skipped, split = prepare_runs(model, campaign, sim_config.band)
     estimation = [r for r in runs if r.use == "estimation"]
     validation = [r for r in runs if r.use == "validation"]
@@ -146,14 +173,25 @@ def diagnose(
     # 2. Name
     locations = ([Location.parse(entry) for entry in config.locations] if config.locations is not None
                  else connections(model))
-    screening = screen(model, estimation, locations, transient=config.transient)
-    winner = screening.hypotheses[0]
+    method, method_reason = choose_method(model, config.screening)
+    say("name", f"ranking on the {method} error ({method_reason})")
+    screening = screen(model, estimation, locations, sim_config, method=method,
+                       simulated=[b for b, r in zip(before, runs) if r.use == "estimation"])
     say("name", "ranking: " + ", ".join(f"{h.type}@{h.location.name if h.location else h.mode} {h.score:.2f}"
                                          for h in screening.hypotheses[:4]))
+    # A nonlinear effect must answer an amplitude-dependent disagreement: where Find saw none, the
+    # winner is the best linear hypothesis (or none), whatever the nonlinear candidates score.
+    amplitude_dependent = any(summary.kind == "amplitude_dependent" for summary in bands)
+    eligible = [h for h in screening.hypotheses
+                if amplitude_dependent or h.type in (NONE, LINEAR_STIFFNESS, LINEAR_DAMPING)]
+    winner = eligible[0]
     accepted = winner.type != NONE and winner.rss_reduction >= config.min_improvement
     decision = ("accepted" if accepted else
-                f"no candidate reduces the equation error by {config.min_improvement:.0%} or more" if winner.type != NONE
+                f"no candidate reduces the {method}-error residual by {config.min_improvement:.0%} or more" if winner.type != NONE
                 else "'none' has the best score")
+    if not amplitude_dependent and winner is not screening.hypotheses[0]:
+        decision += (f" (Find flagged no amplitude-dependent band, so the nonlinear candidates, best "
+                     f"{screening.hypotheses[0].type}, were not eligible)")
 
     # 3. Add
     effect: dict[str, Any] = {"type": NONE, "dofs": [], "parameters": {}, "uncertainty": {},
@@ -176,10 +214,10 @@ def diagnose(
             fit, accepted, decision = None, False, f"the {winner.type} fit could not start: {error}"
         nominal_gap = gap([torch.as_tensor(b) for b, r in zip(before, runs) if r.use == "estimation"], estimation,
                           sim_config)
-        if fit is not None and not fit.gaps[-1] < nominal_gap:
+        if fit is not None and not _significant(fit.gaps[-1], nominal_gap, len(keys), estimation, sim_config):
             accepted = False
-            decision = (f"the fitted {winner.type} does not lower the estimation gap "
-                        f"({fit.gaps[-1]:.4f} against {nominal_gap:.4f} without it)")
+            decision = (f"the fitted {winner.type} does not lower the estimation gap significantly "
+                        f"({fit.gaps[-1]:.4f} against {nominal_gap:.4f} without it; BIC of the response residual)")
     if accepted:
         values = [torch.tensor(v, dtype=torch.float64) for v in fit.values]
         updated = with_elements(base, factory(values))
@@ -256,6 +294,9 @@ def diagnose(
         "split": split,
         "skipped_runs": skipped,
         "analysis_band_hz": list(sim_config.band),
+        "initial_state": sim_config.initial_state,
+        "screening": method,
+        "screening_reason": method_reason,
         "fit": None if fit is None else {"status": fit.status, "message": fit.message, "iterations": fit.iterations,
                                          "estimation_gap_per_iteration": fit.gaps,
                                          "method": "Levenberg-Marquardt, forward-difference Jacobian through RK4; "
