@@ -29,7 +29,7 @@ import torch
 
 from torchnnm.branch import Branch, read_branch
 from torchnnm.continuation import ContinuationConfig, StopConfig
-from torchnnm.events import read_events_csv
+from torchnnm.events import DetectionConfig, read_events_csv
 from torchnnm.fem.nnm_study import (
     BranchCurve,
     dof_harmonics,
@@ -76,6 +76,8 @@ class NnmSpec:
     high-energy shapes quoted in section IV.B (None: not quoted);  paper_change : the seed's
     frequency change over its energy range, in words;  energy_start : first point [J] (None: the
     library's default, where nonlinear forces are 1e-4 of the linear ones)
+    resonance_max_ratio : highest k of the k:1 resonances watched (None: the library's 11.5)
+    min_points : smallest point budget of this NNM (``--max-points`` raises it, never lowers it)
     """
 
     key: str
@@ -86,6 +88,8 @@ class NnmSpec:
     paper_mac: float | None
     paper_change: str
     energy_start: float | None = None
+    resonance_max_ratio: float | None = None
+    min_points: int = 0
 
 
 NNMS = (
@@ -95,8 +99,10 @@ NNMS = (
             0.99, "slight decrease (Fig. 10)"),
     NnmSpec(TORSION, "symmetric wing torsion", "symmetric wing (tip tanks) torsion", 80.0, 31.08, 0.98,
             "31.08 -> ~30.6 Hz at the 3:1 tongue, about -1.6 % (Figs. 11, 13a)"),
+    # Watching up to 5.5:1 only: with the default 11.5 the watch located 16 resonances (4:1 to 11:1)
+    # below 11 J at ~6 corrections each (18.7 s per point); 42 points reach the 7:1 tongue at 35.37 Hz.
     NnmSpec("antisym_torsion", "antisymmetric wing torsion", "antisymmetric wing (tip tanks) torsion",
-            80.0, 34.92, 0.97, "about -5 % (Fig. 12)"),
+            80.0, 34.92, 0.97, "about -5 % (Fig. 12)", resonance_max_ratio=5.5, min_points=80),
 )
 
 
@@ -202,8 +208,11 @@ def backbone(spec: NnmSpec, mode: int, args: argparse.Namespace, model: Structur
         timing = folder / "timing.json"
         seconds = json.loads(timing.read_text())["seconds"] if timing.is_file() else None
     else:
-        config = ContinuationConfig(stop=StopConfig(energy_max=args.energy_max, max_points=args.max_points),
-                                    floquet=FloquetConfig(drift_tol=args.drift_tol))
+        detection = (DetectionConfig() if spec.resonance_max_ratio is None
+                     else DetectionConfig(resonance_max_ratio=spec.resonance_max_ratio))
+        config = ContinuationConfig(
+            stop=StopConfig(energy_max=args.energy_max, max_points=max(args.max_points, spec.min_points)),
+            floquet=FloquetConfig(drift_tol=args.drift_tol), detection=detection)
         result = compute_branch(model, mode=mode, config=config, integrator=integrator,
                                 energy_start=spec.energy_start, out=folder)
         print(result.summary(), flush=True)
@@ -321,7 +330,7 @@ def write_report(out: Path, results: dict, tongue: dict, args: argparse.Namespac
         "MAC low/high: initial displacements `z0[:n]` of the first and last point, expanded to the "
         "full mesh (plain MAC of the nodal translations) and mass-weighted (reduced matrices).",
         "",
-        *before_lock_lines(results[TORSION]),
+        *[line for spec in NNMS for line in before_lock_lines(spec.title, results[spec.key])],
         "## Figures",
         "",
         "![all backbones](fep_all.png)",
@@ -343,14 +352,14 @@ def cost_cell(seconds: float | None, points: int) -> str:
     return "reused (not timed)" if seconds is None else f"{seconds:.0f} s ({seconds / points:.1f} s/point)"
 
 
-def before_lock_lines(torsion: dict) -> list[str]:
-    """The symmetric torsion's MAC against the last point before its locked stretch, if any."""
-    if "before_lock_point" not in torsion:
+def before_lock_lines(title: str, result: dict) -> list[str]:
+    """An NNM's MAC against the last point before its frequency-locked stretch, if it has one."""
+    if "before_lock_point" not in result:
         return []
-    return [f"Symmetric wing torsion, first point against point {torsion['before_lock_point']} "
-            f"({torsion['before_lock_energy']:.3g} J, {torsion['before_lock_freq_hz']:.4f} Hz, the last "
-            f"before the frequency-locked stretch): MAC {torsion['before_lock_mac_translations']:.4f} "
-            f"(mesh) / {torsion['before_lock_mac_mass']:.4f} (mass).", ""]
+    return [f"{title[0].upper() + title[1:]}, first point against point {result['before_lock_point']} "
+            f"({result['before_lock_energy']:.3g} J, {result['before_lock_freq_hz']:.4f} Hz, the last "
+            f"before the frequency-locked stretch): MAC {result['before_lock_mac_translations']:.4f} "
+            f"(mesh) / {result['before_lock_mac_mass']:.4f} (mass).", ""]
 
 
 def not_reproduced_lines(results: dict, args: argparse.Namespace) -> list[str]:
@@ -362,9 +371,10 @@ def not_reproduced_lines(results: dict, args: argparse.Namespace) -> list[str]:
     if short:
         lines.append(f"- Stopped below {args.energy_max:g} J: {', '.join(short)} (see the energy column).")
     lines += [
-        "- Tongues are not switched onto and followed here: the 3:1 stretch is the backbone continued "
-        "into it (the paper follows the tongue branches); the 5:1 and 9:1 interactions appear only as "
-        "located events (bp: a multiplier pair of a coupled mode passing +1).",
+        "- Tongues are not switched onto here: the frequency-locked stretches (3:1 on the symmetric "
+        "torsion, 7:1 on the antisymmetric one) are the backbones continued into them (the paper follows "
+        "the tongue branches); the 5:1 and 9:1 interactions appear only as located events (bp: a "
+        "multiplier pair of a coupled mode passing +1).",
         "- The paper's wing-bending softening is larger than ours; our tip-tank connections barely "
         "deform in wing bending.",
     ]
@@ -429,8 +439,7 @@ def main() -> None:
             "events": " ".join(f"{e['type']}@{float(e['energy']):.3g}J" for e in events) or "-",
             **shape_macs(fe_model, reduction, branch, n),
         }
-        if spec.key == TORSION:
-            results[spec.key].update(before_lock_macs(fe_model, reduction, branch, n))
+        results[spec.key].update(before_lock_macs(fe_model, reduction, branch, n))
         print(f"{spec.key}: {results[spec.key]}", flush=True)
     plot_normalised_feps([BranchCurve(spec.title, results[spec.key]["linear_hz"], branches[spec.key].energy,
                                       branches[spec.key].freq_hz) for spec in NNMS], args.out / "fep_all.png")
