@@ -74,8 +74,10 @@ def test_updated_wing_torsion_backbone_matches_the_truth(aircraft):
     case, _, updated = aircraft
     mode = case.torsion_mode
     direction = Location(case.connections[0]).vector(updated)
-    truth = backbone_curve(case.truth, mode, direction, CONFIG.peak_deformation)
-    model = backbone_curve(updated, mode, direction, CONFIG.peak_deformation)
+    # Both continued past the top level (targets 1.5 x): the continuation steps grow along the
+    # branch, and the truth's points inside the updated curve must still reach the top level.
+    truth = backbone_curve(case.truth, mode, direction, 1.5 * CONFIG.peak_deformation)
+    model = backbone_curve(updated, mode, direction, 1.5 * CONFIG.peak_deformation)
     f0 = float(case.truth.linear_modes().freq_hz[mode - 1])
     # The updated curve at the truth's points, interpolated in A^2 (the shift is ~ A^2 to first order).
     inside = truth.amplitude <= model.amplitude[-1]

@@ -92,11 +92,18 @@ def test_small_mesh_mode_table_resembles_table_2(airframe):
     # notes/issue-5.md
     bending = [f for f, n in zip(freq[9:11], names[9:11]) if n.startswith("symmetric wing") and "bending" in n]
     assert bending and 7.0 < bending[0] < 10.0  # paper: two-node wing bending 8.19 Hz
-    symmetric = [f for f, n in zip(freq, names) if n.startswith("symmetric wing") and "torsion" in n]
-    antisymmetric = [f for f, n in zip(freq, names) if n.startswith("antisymmetric wing") and "torsion" in n]
+    # the wing torsions that move the tip tanks (higher wing torsions without the tanks come later)
+    symmetric = [f for f, n in zip(freq, names) if n.startswith("symmetric wing (tip tanks) torsion")]
+    antisymmetric = [f for f, n in zip(freq, names) if n.startswith("antisymmetric wing (tip tanks) torsion")]
     assert symmetric and 20.0 < symmetric[-1] < 40.0  # paper: symmetric wing torsion 31.08 Hz
     # paper: antisymmetric wing torsion 34.92 Hz, 12 % above the symmetric one
     assert antisymmetric and antisymmetric[-1] > 1.08 * symmetric[-1]
+    # the tail (its modes are named after the horizontal tail, which dominates their kinetic energy):
+    # paper fin bending 9.86 Hz (antisymmetric), first T-tail symmetric bending 21.22 Hz
+    tail_antisymmetric = [f for f, n in zip(freq, names) if n.startswith("antisymmetric T-tail")]
+    tail_symmetric = [f for f, n in zip(freq, names) if n.startswith("symmetric T-tail")]
+    assert tail_antisymmetric and 8.0 < tail_antisymmetric[0] < 12.0
+    assert tail_symmetric and 18.0 < tail_symmetric[0] < 25.0
 
 
 def test_invalid_config_names_the_field():

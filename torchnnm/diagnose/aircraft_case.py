@@ -128,13 +128,14 @@ def wing_torsion_mode(modes_csv: Path, model: StructuralModel, n_modes: int) -> 
     """1-based number of the symmetric wing-torsion mode that loads the tank connections most.
 
     Among the modes up to ``n_modes`` that an export's ``modes.csv`` describes as symmetric wing
-    torsion, the one with the largest ``sum_e (b_e' phi)^2`` over the tank springs of ``model``: on
+    torsion with the tip tanks (a higher wing torsion without them can load the springs more), the one
+    with the largest ``sum_e (b_e' phi)^2`` over the tank springs of ``model``: on
     the small mesh the first of them (24.6 Hz) hardly deforms the connections (``|b' phi|`` 5e-4
     against 1.1e-2 at 31.4 Hz), so the tank springs cannot show in it.
     """
     with modes_csv.open() as handle:
         torsion = [int(row["mode"]) for row in csv.DictReader(handle)
-                   if row["description"].startswith("symmetric wing") and "torsion" in row["description"]
+                   if row["description"].startswith("symmetric wing (tip tanks) torsion")
                    and int(row["mode"]) <= n_modes]
     if not torsion:
         raise ValueError(f"{modes_csv}: no symmetric wing torsion mode among the lowest {n_modes}")

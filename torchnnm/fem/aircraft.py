@@ -77,6 +77,10 @@ class AircraftConfig:
     total_mass: float = 1945.0
     stiffening: float = 9.0  # bending factor of the stiffened-skin equivalent plates
     engine_mass: float = 160.0
+    # Non-structural mass on the horizontal tail (elevator mass balances and actuators), spread over
+    # its nodes: without it fin bending was 23 Hz and T-tail bending 47 Hz (paper 9.9 and 21.2); with
+    # 20 kg the density-8 mesh gives 10.3 and 21.9 Hz and leaves the wing torsions unchanged.
+    htail_mass: float = 20.0
     carry_through_factor: float = 6.0  # wing skins and webs inside the fuselage, relative to outside
     wing_fitting_modulus: float = 6e8  # Young's modulus [Pa] of the wing-to-fuselage fitting tubes
 
@@ -363,6 +367,9 @@ def build_aircraft(config: AircraftConfig = AircraftConfig()) -> AircraftFeModel
     engine_station = int(np.argmin(np.abs(stations - 6.3)))
     for k in (n_circ // 4, 3 * n_circ // 4):
         mesh.add_mass(int(rings[engine_station, k]), c.engine_mass, 0.0)
+    tail_nodes = np.unique(np.asarray(mesh.groups["htail"]))
+    for node in tail_nodes:
+        mesh.add_mass(int(node), c.htail_mass / len(tail_nodes), 0.0)
     stiffness, mass = assemble(mesh)
     structural = _translational_mass(mass)
     remainder = c.total_mass - structural
