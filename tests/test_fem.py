@@ -98,11 +98,12 @@ def test_small_mesh_mode_table_resembles_table_2(airframe):
     assert symmetric and 20.0 < symmetric[-1] < 40.0  # paper: symmetric wing torsion 31.08 Hz
     # paper: antisymmetric wing torsion 34.92 Hz, 12 % above the symmetric one
     assert antisymmetric and antisymmetric[-1] > 1.08 * symmetric[-1]
-    # the tail (its modes are named after the horizontal tail, which dominates their kinetic energy):
-    # paper fin bending 9.86 Hz (antisymmetric), first T-tail symmetric bending 21.22 Hz
-    tail_antisymmetric = [f for f, n in zip(freq, names) if n.startswith("antisymmetric T-tail")]
+    # the tail: paper fin bending 9.86 Hz, fin torsion 16.18 Hz, first T-tail symmetric bending 21.22 Hz
+    fin_bending = [f for f, n in zip(freq, names) if n.startswith("antisymmetric fin bending")]
+    fin_torsion = [f for f, n in zip(freq, names) if n.startswith("antisymmetric fin torsion")]
     tail_symmetric = [f for f, n in zip(freq, names) if n.startswith("symmetric T-tail")]
-    assert tail_antisymmetric and 8.0 < tail_antisymmetric[0] < 12.0
+    assert fin_bending and 8.0 < fin_bending[0] < 12.0
+    assert fin_torsion and 14.0 < fin_torsion[0] < 20.0
     assert tail_symmetric and 18.0 < tail_symmetric[0] < 25.0
 
 

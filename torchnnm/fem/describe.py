@@ -61,7 +61,11 @@ def describe_modes(model: AircraftFeModel, shapes: np.ndarray, freq_hz: np.ndarr
             names.append(f"rigid-body ({kind}, {side})")
             continue
         part = {"htail": "T-tail", "tanks": "wing (tip tanks)"}.get(main, main)
-        if main in ("wing", "tanks", "htail", "fin"):
+        if main == "htail" and side == "antisymmetric":
+            # the T-tail rides on the fin: its antisymmetric modes are the fin's (Table 2's "fin
+            # bending / torsion"), though the tail plane on top carries most of their kinetic energy
+            part = f"fin {_bending_or_torsion(model, column, 'fin')} (T-tail on top)"
+        elif main in ("wing", "tanks", "htail", "fin"):
             part = f"{part} {_bending_or_torsion(model, column, main)}"
         names.append(f"{side} {part} ({100 * share[main] / total:.0f} % kinetic energy)")
     return names
