@@ -100,7 +100,8 @@ NNMS = (
     NnmSpec(TORSION, "symmetric wing torsion", "symmetric wing (tip tanks) torsion", 80.0, 31.08, 0.98,
             "31.08 -> ~30.6 Hz at the 3:1 tongue, about -1.6 % (Figs. 11, 13a)"),
     # Watching up to 5.5:1 only: with the default 11.5 the watch located 16 resonances (4:1 to 11:1)
-    # below 11 J at ~6 corrections each (18.7 s per point); 42 points reach the 7:1 tongue at 35.37 Hz.
+    # below 11 J at ~6 corrections each (18.7 s per point). 80 points: the branch locks near 35.3 Hz
+    # from 13.5 J and folds there (see notes/issue-5.md).
     NnmSpec("antisym_torsion", "antisymmetric wing torsion", "antisymmetric wing (tip tanks) torsion",
             80.0, 34.92, 0.97, "about -5 % (Fig. 12)", resonance_max_ratio=5.5, min_points=80),
 )
