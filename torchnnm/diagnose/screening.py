@@ -216,6 +216,7 @@ class _OutputError:
             key = (run.n_samples, run.sample_rate, run.channels)
             if key not in self.responses:
                 self.responses[key] = LinearResponse(model, run.channels, run.n_samples, run.sample_rate, config.band)
+        self.x, self.v, _, _ = _stack(runs, config.transient)
         self.starts = [int(round(config.transient * run.sample_rate)) for run in runs]
         self.scales = [np.sqrt(np.sum(run.response[:, start:] ** 2, axis=-1, keepdims=True)).clip(1e-300)
                        for run, start in zip(runs, self.starts)]
@@ -256,7 +257,7 @@ def screen(
     else:
         residual = _EquationError(model, runs, config.transient)
         n_samples = effective_samples(runs, config, rows_per_sample=model.n_dofs)
-    x, v, _, _ = _stack(runs, config.transient)
+    x, v = residual.x, residual.v  # the measured motion, stacked over the runs (localisation)
     column_of = residual.column
     target = residual.target
     n_rows = target.size
