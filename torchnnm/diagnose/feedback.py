@@ -63,7 +63,7 @@ class LinearResponse:
         rows = np.stack([shapes[model.dof_index(c.label)] for c in channels])  # (C, modes)
         readout = np.stack([(1j * w) ** _DERIVATIVE[c.quantity] for c in channels], axis=1)  # (F, C)
         # (F, C, n): channel rows of Phi (dynamic)^-1 Phi', times the readout derivative.
-        transfer = np.linalg.solve(np.transpose(dynamic, (0, 2, 1)), rows.T[None].repeat(len(w), 0))
+        transfer = np.linalg.solve(np.transpose(dynamic, (0, 2, 1)), np.broadcast_to(rows.T, (len(w),) + rows.T.shape))
         self.transfer = np.transpose(transfer, (0, 2, 1)) @ shapes.T[None] * readout[..., None]
         self.transfer[0] = 0.0
 

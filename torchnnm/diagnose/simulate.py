@@ -78,14 +78,18 @@ def _groups(runs: Sequence[MeasuredRun]) -> dict[tuple, list[int]]:
     return groups
 
 
-def measured_initial_state(model: StructuralModel, run: MeasuredRun, band: tuple[float, float]) -> np.ndarray:
-    """``[x0; v0]`` (2n,) [m, m/s]: the run's reconstructed first state, least-squares projected onto
-    the model's linear modes within ``BAND_MARGIN`` of ``band``; zeros without a reconstructed state."""
-    if run.states is None:
-        return np.zeros(2 * model.n_dofs)
+def near_band_shapes(model: StructuralModel, band: tuple[float, float]) -> np.ndarray:
+    """Mass-normalised shapes ``(n, k)`` of the model's linear modes within ``BAND_MARGIN`` of ``band``."""
     modes = model.linear_modes()
     near = (modes.freq_hz >= band[0] * (1 - BAND_MARGIN)) & (modes.freq_hz <= band[1] * (1 + BAND_MARGIN))
-    shapes = modes.shapes[:, near]
+    return modes.shapes[:, near]
+
+
+def measured_initial_state(run: MeasuredRun, shapes: np.ndarray) -> np.ndarray:
+    """``[x0; v0]`` (2n,) [m, m/s]: the run's reconstructed first state, least-squares projected onto
+    ``shapes`` (:func:`near_band_shapes`); zeros without a reconstructed state."""
+    if run.states is None:
+        return np.zeros(2 * shapes.shape[0])
     x0, v0 = run.states[0][0], run.states[1][0]
     return np.concatenate([shapes @ np.linalg.lstsq(shapes, x0, rcond=None)[0],
                            shapes @ np.linalg.lstsq(shapes, v0, rcond=None)[0]])
@@ -104,8 +108,9 @@ def simulate_runs(
         table = torch.as_tensor(scipy.signal.resample(forces, n_samples * fine, axis=0), dtype=DTYPE)
         z0 = torch.zeros(len(members), 2 * n, dtype=DTYPE)
         if config.initial_state == "measured":
+            shapes = near_band_shapes(model, config.band)
             for b, i in enumerate(members):
-                z0[b] = torch.as_tensor(measured_initial_state(model, runs[i], config.band))
+                z0[b] = torch.as_tensor(measured_initial_state(runs[i], shapes))
 
         def force(t: torch.Tensor, table: torch.Tensor = table, fs: float = fs, fine: int = fine) -> torch.Tensor:
             index = torch.round(t * fs * fine).long().clamp(0, table.shape[0] - 1)
