@@ -118,3 +118,18 @@ def test_bad_arguments_are_named(locking, keyword, value, match):
     arguments = {"mode": 2, "ratio": 3, "config": CONFIG, keyword: value}
     with pytest.raises(ValueError, match=match):
         past_tongue(problem, points[0].z0, points[0].period, **arguments)
+
+
+def test_a_branch_started_from_the_detour_is_stored_like_any_other(locking, tmp_path):
+    from torchnnm.continuation import StartGuess
+    from torchnnm.nnm import compute_branch
+    _, model, problem, _, _, result = locking
+    energy = model.energy(result.z0).item()
+    start = StartGuess(mode=1, z0=result.z0, period=result.period, energy=energy, phase_dof=problem.phase.dof)
+    config = ContinuationConfig(stop=StopConfig(max_points=3), detection=DetectionConfig(enabled=False))
+    stored = compute_branch(model, mode=1, config=config, integrator=problem.flow.integrator, start=start,
+                            out=tmp_path / "beyond")
+    assert len(stored.points) == 3 and abs(stored.points[0].energy - energy) < 1e-9 * energy
+    assert (tmp_path / "beyond" / "branch.csv").is_file()
+    with pytest.raises(ValueError, match="energy_start"):
+        compute_branch(model, mode=1, config=config, start=start, energy_start=0.1)

@@ -20,7 +20,7 @@ from torchnnm.integrators import TorchdiffeqIntegrator
 from torchnnm.io import load_model
 from torchnnm.resonance import ResonanceWatch
 from torchnnm.shooting import ShootingProblem, VelocityPhase
-from torchnnm.tongues import follow_branch_points
+from torchnnm.tongues import follow_branch_points, resonance_ratio
 
 NARROW = """
 [model]
@@ -103,6 +103,7 @@ def test_the_tongue_is_followed_from_the_resonance_by_a_seeded_jump(narrow_branc
     config = ContinuationConfig(stop=StopConfig(energy_max=0.08, max_points=8))
     branches = list(follow_branch_points(parent, events, config, max_points=8))
     assert [b.side for b in branches] == [1, -1] and all(b.event.mode == 2 for b in branches)
+    assert resonance_ratio(model, branches[0].event) == 3
     ref_model = reference.read_model(path)
     shapes = model.linear_modes().shapes
     for branch in branches:

@@ -137,26 +137,47 @@ def past_tongue(
         return DetourResult(None, None, points, detuned_hz, 0, spent,
                             f"the detuned backbone did not get past {target:.6g} Hz (reached {reached}; "
                             f"{continuation.stop_reason})")
-    z, fixed_period = points[-1].z0, points[-1].period
-    remaining, step, relaxations = 1.0, 1.0, 0
+    relaxed = relax_detuning(problem, points[-1].z0, points[-1].period, mode=mode, detuned_hz=detuned_hz,
+                             config=config)
+    spent += relaxed.n_rhs_evals
+    return DetourResult(relaxed.z0, relaxed.period, points, detuned_hz, relaxed.relaxations, spent, relaxed.reason)
+
+
+def relax_detuning(
+    problem: ShootingProblem,
+    z0: torch.Tensor,
+    period: float,
+    *,
+    mode: int,
+    detuned_hz: float,
+    config: ContinuationConfig,
+) -> DetourResult:
+    """Carry the orbit ``(z0, period)`` of the model with ``mode`` at ``detuned_hz`` over to
+    ``problem``'s model, at fixed period, by relaxing the detuning in steps (halved on failure).
+
+    Returns a :class:`DetourResult` without detour points.
+    """
+    model = problem.model
+    f_j = float(model.linear_modes().omega[mode - 1]) / (2.0 * torch.pi)
+    z, remaining, step, relaxations, spent = z0, 1.0, 1.0, 0, 0
     while remaining > 0:
         trial = max(remaining - step, 0.0)
         target_hz = f_j + trial * (detuned_hz - f_j)
         trial_problem = problem if trial == 0 else _problem_of(problem, detuned_model(model, mode, target_hz))
-        result = _correct_at_period(trial_problem, z, fixed_period, config)
+        result = _correct_at_period(trial_problem, z, period, config)
         relaxations += 1
         spent += result.n_rhs_evals
         if result.converged:
             z, remaining = result.evaluation.z0, trial
             continue
-        logger.info("relaxing mode %d to %.6g Hz at %.6g Hz failed: %s", mode, target_hz, 1 / fixed_period,
+        logger.info("relaxing mode %d to %.6g Hz at %.6g Hz failed: %s", mode, target_hz, 1 / period,
                     result.message)
         step /= 2.0
         if step < MIN_RELAXATION_STEP:
-            return DetourResult(None, None, points, detuned_hz, relaxations, spent,
+            return DetourResult(None, None, [], detuned_hz, relaxations, spent,
                                 f"relaxing mode {mode} from {detuned_hz:.6g} Hz back to {f_j:.6g} Hz failed at "
                                 f"{target_hz:.6g} Hz: {result.message}")
-    return DetourResult(z, fixed_period, points, detuned_hz, relaxations, spent, "converged")
+    return DetourResult(z, period, [], detuned_hz, relaxations, spent, "converged")
 
 
 def _problem_of(problem: ShootingProblem, model: StructuralModel) -> ShootingProblem:

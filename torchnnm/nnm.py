@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
@@ -29,7 +29,7 @@ from .newton import UnknownScaling
 from .events import read_events_csv, write_events_csv
 from .plotting import CloseUp, FepCurve, FepMarker, plot_fep
 from .shooting import AbstractPhaseCondition, OrthogonalPhase, ShootingProblem, VelocityPhase
-from .tongues import SwitchedBranch, follow_branch_points
+from .tongues import SwitchedBranch, follow_branch_points, resonance_ratio
 
 PhaseName = Literal["velocity", "orthogonal"]
 
@@ -152,6 +152,9 @@ def compute_branch(
     on_point: Callable[[BranchPoint], None] | None = None,
     resume: bool = False,
     follow_tongues: int = 0,
+    tongue_ratios: Collection[int] | None = None,
+    tongue_config: ContinuationConfig | None = None,
+    start: StartGuess | None = None,
 ) -> BranchResult:
     """Continue the NNM branch of linear mode ``mode`` (1-based) until a stop criterion.
 
@@ -168,10 +171,20 @@ def compute_branch(
 
     Located events go to ``out/events.csv`` as they are found. With ``follow_tongues = N > 0``
     the branch bifurcating at every branch point located in this run is followed for up to ``N``
-    points afterwards and stored in ``out/tongue_K/`` (K = 1, 2, ...), drawn in its own colour.
+    points afterwards and stored in ``out/tongue_K/`` (K = 1, 2, ...), drawn in its own colour;
+    ``tongue_ratios`` limits that to the internal resonances k:1 with k in it, and
+    ``tongue_config`` (default ``config``) is the tongues' continuation settings.
+
+    ``start`` replaces the linear-mode start by a given orbit of mode ``mode``'s branch (e.g. the
+    backbone beyond a tongue from :func:`torchnnm.detour.past_tongue`); its ``phase_dof`` sets the
+    velocity phase condition.
     """
     integrator = integrator if integrator is not None else TorchdiffeqIntegrator()
-    start = linear_mode_start(model, mode, energy=energy_start)
+    if start is None:
+        start = linear_mode_start(model, mode, energy=energy_start)
+    elif energy_start is not None or start.mode != mode:
+        raise ValueError(f"start: give either energy_start or a start orbit of mode {mode}, "
+                         f"not energy_start={energy_start} with a start of mode {start.mode}")
     problem = ShootingProblem(Flow(model, integrator), make_phase(phase, start, model))
     meta = _branch_meta(model, mode, phase, integrator)
     writer, state, n_resumed = None, None, 0
@@ -214,7 +227,9 @@ def compute_branch(
     tongues = []
     if follow_tongues and continuation.stop_reason is not None:
         events = [event for point in points for event in point.events]
-        tongues = list(_follow_tongues(continuation, events, config, follow_tongues, out, meta))
+        if tongue_ratios is not None:
+            events = [e for e in events if e.mode is not None and resonance_ratio(model, e) in tongue_ratios]
+        tongues = list(_follow_tongues(continuation, events, tongue_config or config, follow_tongues, out, meta))
     seconds = time.perf_counter() - began
     result = BranchResult(points, stop_reason, start, seconds,
                           sum(p.n_rhs_evals for p in points), out, n_resumed, tongues)

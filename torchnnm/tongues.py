@@ -17,6 +17,7 @@ from dataclasses import dataclass, replace
 
 from .continuation import BranchPoint, Continuation, ContinuationConfig, ContinuationState
 from .events import Event
+from .model import StructuralModel
 
 ENERGY_SHARES = (0.05, 0.2)  # seeded modal energy / event energy, tried in this order
 
@@ -33,6 +34,13 @@ class SwitchedBranch:
     points: list[BranchPoint]
     stop_reason: str
     side: int = 0
+
+
+def resonance_ratio(model: StructuralModel, event: Event) -> int:
+    """``k`` of the k:1 internal resonance ``event``: its mode's linear frequency over the NNM's, rounded."""
+    if event.mode is None:
+        raise ValueError(f"not an internal resonance (no mode): {event.type} {event.detail}")
+    return round(float(model.linear_modes().freq_hz[event.mode - 1]) / event.freq_hz)
 
 
 def _starts(parent: Continuation, event: Event) -> Iterator[tuple[int, ContinuationState | None, str]]:
