@@ -14,6 +14,13 @@ period (``motion_<nnm>.gif``), the seed's Fig. 13 along the frequency-locked end
 symmetric torsion (``tongue.png``), ``report.md`` and ``report.json``, and a copy of the model
 files (``aircraft.toml``, ``K.npz``, ``M.npz``, ``reduction.json``, ``modes.csv``), so that
 ``torchnnm backbone OUT/aircraft.toml --mode K`` works on the folder.
+
+On the symmetric torsion it also follows the tongues of the internal resonances located on the
+backbone whose k is in ``--tongue-ratios`` (the paper's 5:1 and 9:1; ``sym_torsion/tongue_K``),
+and, where the backbone ends locked onto a tongue, the backbone beyond it: a detour through a
+model with the locking mode detuned (:mod:`torchnnm.detour`), repeated for up to ``--hops``
+tongues in a row (``sym_torsion_beyond_1``, ``_2``; reusable with ``--reuse``), drawn together
+in ``fep_sym_torsion_tongues.png``.
 """
 from __future__ import annotations
 
@@ -21,14 +28,15 @@ import argparse
 import json
 import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from torchnnm.branch import Branch, read_branch
-from torchnnm.continuation import ContinuationConfig, StopConfig
+from torchnnm.continuation import ContinuationConfig, StartGuess, StopConfig, linear_mode_start
+from torchnnm.detour import default_margin, past_tongue
 from torchnnm.events import DetectionConfig, read_events_csv
 from torchnnm.fem.nnm_study import (
     BranchCurve,
@@ -36,6 +44,7 @@ from torchnnm.fem.nnm_study import (
     find_mode,
     json_ready,
     locked_stretch,
+    locking_mode,
     markdown_table,
     mode_row,
     plot_normalised_feps,
@@ -61,11 +70,19 @@ from torchnnm.integrators import AbstractIntegrator, ModalSplittingIntegrator
 from torchnnm.io import load_model
 from torchnnm.model import StructuralModel
 from torchnnm.motion import mac, sample_orbit
-from torchnnm.nnm import compute_branch, plot_branch_folder
+from torchnnm.nnm import compute_branch, make_phase, plot_branch_folder
+from torchnnm.plotting import FepCurve, plot_fep
+from torchnnm.shooting import ShootingProblem
 from torchnnm.reduction import CraigBamptonResult
 
 MODEL_FILES = ("aircraft.toml", "K.npz", "M.npz", "reduction.json", "modes.csv")
 TORSION = "sym_torsion"
+MAX_HOPS = 4
+
+
+def beyond_key(hop: int) -> str:
+    """Output folder / ``--reuse`` key of the symmetric torsion's backbone beyond its ``hop``-th tongue."""
+    return f"{TORSION}_beyond_{hop}"
 
 
 @dataclass(frozen=True)
@@ -126,6 +143,11 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--frames", type=int, default=32, help="frames of the animation (divides 256)")
     parser.add_argument("--resonance-harmonic", type=int, default=3,
                         help="harmonic k of the k:1 tongue analysed on the symmetric torsion")
+    parser.add_argument("--tongue-ratios", type=int, nargs="*", default=[5, 9],
+                        help="k of the k:1 resonances on the symmetric torsion whose tongues are followed")
+    parser.add_argument("--tongue-points", type=int, default=8, help="points per side of each followed tongue")
+    parser.add_argument("--hops", type=int, default=2,
+                        help=f"tongues in a row to detour past on the symmetric torsion (0-{MAX_HOPS})")
     parser.add_argument("--steps-per-period", type=int, default=256)
     parser.add_argument("--cutoff-hz", type=float, default=1500.0)
     parser.add_argument("--drift-tol", type=float, default=5e-2)
@@ -142,12 +164,23 @@ def check_args(args: argparse.Namespace) -> None:
     for name in MODEL_FILES[1:]:
         if not (args.model.parent / name).is_file():
             raise SystemExit(f"--model: {args.model.parent / name} is missing next to the model file")
+    if not args.energy_max > 0:
+        raise SystemExit(f"--energy-max must be positive, got {args.energy_max}")
+    if args.max_points < 3:
+        raise SystemExit(f"--max-points must be >= 3, got {args.max_points}")
+    if args.frames < 2 or args.steps_per_period % args.frames:
+        raise SystemExit(f"--frames must be >= 2 and divide --steps-per-period, got {args.frames}")
+    if not 0 <= args.hops <= MAX_HOPS:
+        raise SystemExit(f"--hops must be in 0..{MAX_HOPS}, got {args.hops}")
+    if args.tongue_points < 2 or any(k < 2 for k in args.tongue_ratios):
+        raise SystemExit(f"--tongue-points must be >= 2 and --tongue-ratios >= 2, got {args.tongue_points}, "
+                         f"{args.tongue_ratios}")
     args.reused = reused_folders(args)
 
 
 def reused_folders(args: argparse.Namespace) -> dict[str, Path]:
     """NNM key -> branch folder to read, from ``--reuse KEY=DIR`` and ``--reuse-torsion DIR``."""
-    keys = [spec.key for spec in NNMS]
+    keys = [spec.key for spec in NNMS] + [beyond_key(hop) for hop in range(1, MAX_HOPS + 1)]
     reused = {}
     for text in args.reuse:
         key, _, folder = text.partition("=")
@@ -161,12 +194,6 @@ def reused_folders(args: argparse.Namespace) -> dict[str, Path]:
             option = "--reuse-torsion" if folder == args.reuse_torsion else "--reuse"
             raise SystemExit(f"{option}: no branch.csv in {folder} (for {key})")
     return reused
-    if not args.energy_max > 0:
-        raise SystemExit(f"--energy-max must be positive, got {args.energy_max}")
-    if args.max_points < 3:
-        raise SystemExit(f"--max-points must be >= 3, got {args.max_points}")
-    if args.frames < 2 or args.steps_per_period % args.frames:
-        raise SystemExit(f"--frames must be >= 2 and divide --steps-per-period, got {args.frames}")
 
 
 def choose_modes(args: argparse.Namespace, modes_csv: Path) -> dict[str, int]:
@@ -209,18 +236,144 @@ def backbone(spec: NnmSpec, mode: int, args: argparse.Namespace, model: Structur
         timing = folder / "timing.json"
         seconds = json.loads(timing.read_text())["seconds"] if timing.is_file() else None
     else:
-        detection = (DetectionConfig() if spec.resonance_max_ratio is None
-                     else DetectionConfig(resonance_max_ratio=spec.resonance_max_ratio))
-        config = ContinuationConfig(
-            stop=StopConfig(energy_max=args.energy_max, max_points=max(args.max_points, spec.min_points)),
-            floquet=FloquetConfig(drift_tol=args.drift_tol), detection=detection)
+        config = nnm_config(args, spec)
+        torsion = spec.key == TORSION and bool(args.tongue_ratios)
+        # tongues without stability analysis: their Floquet events would cost more than the tongues
+        tongue_config = replace(config, detection=DetectionConfig(enabled=False))
         result = compute_branch(model, mode=mode, config=config, integrator=integrator,
-                                energy_start=spec.energy_start, out=folder)
+                                energy_start=spec.energy_start, out=folder,
+                                follow_tongues=args.tongue_points if torsion else 0,
+                                tongue_ratios=args.tongue_ratios, tongue_config=tongue_config)
         print(result.summary(), flush=True)
         seconds = result.seconds
         (folder / "timing.json").write_text(json.dumps({"seconds": seconds}) + "\n")
     plot_branch_folder(folder, title=f"{spec.title} (mode {mode})")
     return read_branch(folder), seconds
+
+
+def nnm_config(args: argparse.Namespace, spec: NnmSpec) -> ContinuationConfig:
+    """Continuation settings of one NNM of the study (stability, events, resonance watch)."""
+    detection = (DetectionConfig() if spec.resonance_max_ratio is None
+                 else DetectionConfig(resonance_max_ratio=spec.resonance_max_ratio))
+    return ContinuationConfig(
+        stop=StopConfig(energy_max=args.energy_max, max_points=max(args.max_points, spec.min_points)),
+        floquet=FloquetConfig(drift_tol=args.drift_tol), detection=detection)
+
+
+def beyond_tongues(torsion: Branch, mode: int, args: argparse.Namespace, model: StructuralModel,
+                   integrator: AbstractIntegrator) -> list[dict]:
+    """The symmetric torsion's backbone beyond each tongue it locks onto, ``--hops`` in a row.
+
+    Each hop names the mode the branch locked onto (:func:`locking_mode`), starts from the last
+    point at least two margins before its ``f_j / k``, detours past the tongue
+    (:func:`torchnnm.detour.past_tongue`) and continues the backbone from there with the NNM's
+    own settings into ``OUT/sym_torsion_beyond_<hop>`` (or copies it from ``--reuse``).
+    """
+    spec = next(s for s in NNMS if s.key == TORSION)
+    config = nnm_config(args, spec)
+    start = linear_mode_start(model, mode, energy=spec.energy_start)
+    problem = ShootingProblem(Flow(model, integrator), make_phase("velocity", start, model))
+    hops, branch = [], torsion
+    for hop in range(1, args.hops + 1):
+        key, folder = beyond_key(hop), args.out / beyond_key(hop)
+        stretch = locked_stretch(branch.energy, branch.freq_hz)
+        if len(stretch) < 3:
+            hops.append({"hop": hop, "found": False,
+                         "reason": f"the branch does not end on a frequency-locked stretch ({len(stretch)} points)"})
+            break
+        lock = locking_mode(model, branch.z0, branch.freq_hz, stretch, mode)
+        record = {"hop": hop, "locked_mode": lock.mode, "locked_mode_hz": lock.mode_hz, "ratio": lock.ratio,
+                  "locked_growth": lock.growth, "tongue_hz": lock.mode_hz / lock.ratio}
+        source = args.reused.get(key)
+        if source is not None:
+            if source.resolve() != folder.resolve():
+                shutil.copytree(source, folder, dirs_exist_ok=True)
+            record.update(json.loads((folder / "detour.json").read_text()) if (folder / "detour.json").is_file()
+                          else {"found": True, "reused": str(source)})
+        else:
+            f_tongue, margin = lock.mode_hz / lock.ratio, default_margin(lock.ratio)
+            side = 1.0 if branch.freq_hz[0] > f_tongue else -1.0
+            before = [i for i in range(int(stretch[0]))
+                      if side * (branch.freq_hz[i] - f_tongue) > 2.0 * margin * f_tongue]
+            if not before:
+                record.update(found=False, reason=f"no point of the branch is {2 * margin:.2g} before {f_tongue:.6g} Hz")
+                hops.append(record)
+                break
+            began = time.perf_counter()
+            detour = past_tongue(problem, torch.as_tensor(branch.z0[before[-1]]), float(branch.period[before[-1]]),
+                                 mode=lock.mode, ratio=lock.ratio, config=config)
+            record.update(found=detour.found, reason=detour.reason, start_point=before[-1],
+                          start_energy=float(branch.energy[before[-1]]), start_freq_hz=float(branch.freq_hz[before[-1]]),
+                          detuned_hz=detour.detuned_hz, detour_points=len(detour.detour),
+                          relaxations=detour.relaxations, detour_seconds=time.perf_counter() - began)
+            print(f"hop {hop}: {lock} -> {detour.reason} ({record['detour_seconds']:.0f} s)", flush=True)
+            if not detour.found:
+                hops.append(record)
+                break
+            energy = float(model.energy(detour.z0))
+            result = compute_branch(model, mode=mode, config=config, integrator=integrator, out=folder,
+                                    start=StartGuess(mode, detour.z0, detour.period, energy, start.phase_dof))
+            print(result.summary(), flush=True)
+            record["branch_seconds"] = result.seconds
+            (folder / "detour.json").write_text(json.dumps(json_ready(record), indent=2) + "\n")
+            (folder / "timing.json").write_text(json.dumps({"seconds": result.seconds + record["detour_seconds"]}) + "\n")
+        plot_branch_folder(folder, title=f"symmetric wing torsion beyond its {lock.ratio}:1 tongue (mode {lock.mode})")
+        branch = read_branch(folder)
+        events = read_events_csv(folder / "events.csv")
+        grows = locking_mode(model, branch.z0, branch.freq_hz, np.arange(len(branch)), mode)
+        shapes, n = model.linear_modes().shapes, model.n_dofs
+        modal = np.abs(shapes.T @ model.mass.numpy() @ branch.z0[[0, -1], :n].T)
+        record.update(growing_mode=grows.mode, growing_mode_hz=grows.mode_hz, growing_ratio=grows.ratio,
+                      growing_over_own=[float(modal[grows.mode - 1, i] / modal[mode - 1, i]) for i in (0, 1)])
+        record.update(energy=[float(branch.energy[0]), float(branch.energy[-1])],
+                      freq_hz=[float(branch.freq_hz[0]), float(branch.freq_hz[-1])], points=len(branch),
+                      events=" ".join(f"{e['type']}@{float(e['energy']):.3g}J" for e in events) or "-")
+        hops.append(record)
+    return hops
+
+
+def tongue_folders(folder: Path, model: StructuralModel) -> list[dict]:
+    """The tongues followed from a branch (``folder/tongue_K``): event, side, range, and how much of
+    the resonating mode the last point holds against the NNM's own (modal amplitudes)."""
+    tongues = []
+    for path in sorted(folder.glob("tongue_*"), key=lambda p: int(p.name.split("_")[1])):
+        if not (path / "branch.csv").is_file():
+            continue
+        stored = read_branch(path)
+        meta = stored.meta
+        detail = str(meta.get("event", ""))
+        mode = int(detail.split("mode ")[1].split()[0]) if "mode " in detail else None
+        record = {"folder": path.name, "side": meta.get("side"), "event": detail, "points": len(stored),
+                  "stop_reason": meta.get("stop_reason"), "mode": mode}
+        if len(stored):
+            record.update(energy=[float(stored.energy[0]), float(stored.energy[-1])],
+                          freq_hz=[float(stored.freq_hz[0]), float(stored.freq_hz[-1])])
+            if mode is not None:
+                shapes, n = model.linear_modes().shapes, model.n_dofs
+                modal = np.abs(shapes.T @ model.mass.numpy() @ stored.z0[[0, -1], :n].T)
+                own = int(stored.meta["mode"]) - 1
+                record["mode_over_own"] = [float(modal[mode - 1, i] / modal[own, i]) for i in (0, 1)]
+                record["ratio"] = round(float(model.linear_modes().freq_hz[mode - 1]) / float(stored.freq_hz[0]))
+        tongues.append(record)
+    return tongues
+
+
+def plot_torsion_tongues(out: Path, torsion: Branch, hops: list[dict], tongues: list[dict]) -> Path:
+    """The symmetric torsion's backbone, the backbones beyond its tongues and the followed tongues."""
+    curves = [FepCurve("backbone", torsion.energy, torsion.freq_hz)]
+    for record in hops:
+        folder = out / beyond_key(record["hop"])
+        if (folder / "branch.csv").is_file():
+            stored = read_branch(folder)
+            curves.append(FepCurve(f"beyond the {record['ratio']}:1 (mode {record['locked_mode']})",
+                                   stored.energy, stored.freq_hz))
+    for record in tongues:
+        if record["points"]:
+            stored = read_branch(out / TORSION / record["folder"])
+            curves.append(FepCurve(f"{record['folder']} (mode {record['mode']}, side {record['side']})",
+                                   stored.energy, stored.freq_hz, tongue=True))
+    return plot_fep(curves, out / "fep_sym_torsion_tongues.png",
+                    title="symmetric wing torsion: backbone, beyond its tongues, followed tongues")
 
 
 def shape_macs(fe_model: AircraftFeModel, reduction: CraigBamptonResult, branch: Branch,
@@ -304,7 +457,8 @@ def animate(branch: Branch, flow: Flow, reduction: CraigBamptonResult, fe_model:
                           title=f"{spec.title}: {branch.energy[-1]:.3g} J, {branch.freq_hz[-1]:.5g} Hz")
 
 
-def write_report(out: Path, results: dict, tongue: dict, args: argparse.Namespace) -> None:
+def write_report(out: Path, results: dict, tongue: dict, hops: list[dict], tongues: list[dict],
+                 args: argparse.Namespace) -> None:
     """``report.md`` (tables, figures, what was not reproduced) and ``report.json``."""
     rows = []
     for spec in NNMS:
@@ -343,9 +497,13 @@ def write_report(out: Path, results: dict, tongue: dict, args: argparse.Namespac
         "",
     ]
     lines += tongue_lines(tongue)
-    lines += ["", "## Not reproduced", ""] + not_reproduced_lines(results, args)
+    lines += ["", "## Tongues of the symmetric wing torsion and the backbone beyond them", ""]
+    lines += followed_tongue_lines(tongues, args) + [""] + hop_lines(hops)
+    lines += ["", "![symmetric torsion with its tongues](fep_sym_torsion_tongues.png)", ""]
+    lines += ["", "## Not reproduced", ""] + not_reproduced_lines(results, tongues, args)
     (out / "report.md").write_text("\n".join(lines) + "\n")
-    (out / "report.json").write_text(json.dumps(json_ready({"nnms": results, "tongue": tongue}), indent=2) + "\n")
+    (out / "report.json").write_text(json.dumps(json_ready({"nnms": results, "tongue": tongue, "beyond": hops,
+                                                            "followed_tongues": tongues}), indent=2) + "\n")
 
 
 def cost_cell(seconds: float | None, points: int) -> str:
@@ -363,7 +521,54 @@ def before_lock_lines(title: str, result: dict) -> list[str]:
             f"(mesh) / {result['before_lock_mac_mass']:.4f} (mass).", ""]
 
 
-def not_reproduced_lines(results: dict, args: argparse.Namespace) -> list[str]:
+def followed_tongue_lines(tongues: list[dict], args: argparse.Namespace) -> list[str]:
+    """Table of the tongues followed from the resonances located on the symmetric torsion."""
+    if not tongues:
+        return [f"No internal resonance with k in {args.tongue_ratios} was located on the backbone, so no "
+                "tongue was followed from it."]
+    rows = [[t["folder"], t["event"][:60], t["side"], t["points"],
+             "-" if not t["points"] else f"{t['energy'][0]:.3g} -> {t['energy'][1]:.3g}",
+             "-" if not t["points"] else f"{t['freq_hz'][0]:.5f} -> {t['freq_hz'][1]:.5f}",
+             "-" if "mode_over_own" not in t else f"{t['mode_over_own'][0]:.3g} -> {t['mode_over_own'][1]:.3g}",
+             t["stop_reason"]] for t in tongues]
+    return [f"Tongues followed from the located k:1 resonances with k in {args.tongue_ratios} (seeded "
+            "jump at the tongue's period, both signs of the resonating mode; no stability analysis "
+            "along them). Last column but one: modal amplitude of the resonating mode over the "
+            "torsion's, first -> last point.", "",
+            markdown_table(["folder", "event", "side", "points", "energy [J]", "freq [Hz]",
+                            "q_j / q_torsion", "stopped"], rows)]
+
+
+def hop_lines(hops: list[dict]) -> list[str]:
+    """Table of the backbones beyond the tongues the symmetric torsion locked onto."""
+    if not hops:
+        return ["No detour past a tongue was asked for (--hops 0)."]
+    rows = []
+    for h in hops:
+        locked = ("-" if "locked_mode" not in h else
+                  f"{h['ratio']}:1 with mode {h['locked_mode']} ({h['locked_mode_hz']:.2f} Hz; tongue at "
+                  f"{h['tongue_hz']:.4f} Hz)")
+        if not h.get("found", False):
+            rows.append([h["hop"], locked, "-", "-", "-", "-", "-", f"not found: {h.get('reason', '')}"])
+            continue
+        detour = ("reused" if "detuned_hz" not in h else
+                  f"from {h['start_energy']:.3g} J / {h['start_freq_hz']:.4f} Hz, mode at {h['detuned_hz']:.1f} Hz, "
+                  f"{h['detour_points']} points, {h['relaxations']} relaxation(s), {h['detour_seconds']:.0f} s")
+        grows = (f"mode {h['growing_mode']} ({h['growing_mode_hz']:.2f} Hz, {h['growing_ratio']}:1): "
+                 f"{h['growing_over_own'][0]:.3g} -> {h['growing_over_own'][1]:.3g}")
+        rows.append([h["hop"], locked, detour, f"{h['energy'][0]:.3g} -> {h['energy'][1]:.3g}",
+                     f"{h['freq_hz'][0]:.5f} -> {h['freq_hz'][1]:.5f}", h["points"], grows, h["events"]])
+    return ["Backbone beyond each tongue the branch locked onto (hop 1: past the symmetric torsion's "
+            "lock; hop 2: past the lock of hop 1's branch): the locking mode is detuned, the detuned "
+            "backbone followed past the tongue, the detuning relaxed at fixed period, and the backbone "
+            "continued from there with stability and events (`sym_torsion_beyond_<hop>/`). Growing "
+            "mode: the linear mode whose modal amplitude relative to the torsion's grows most along "
+            "that branch, first -> last point.", "",
+            markdown_table(["hop", "locked onto", "detour", "energy [J]", "freq [Hz]", "points", "growing mode",
+                            "events"], rows)]
+
+
+def not_reproduced_lines(results: dict, tongues: list[dict], args: argparse.Namespace) -> list[str]:
     """Differences from the seed's section IV that the numbers above show, one bullet each."""
     lines = [f"- Linear frequencies: {spec.title} {results[spec.key]['linear_hz']:.2f} Hz against the paper's "
              f"{spec.paper_hz:.2f} Hz" for spec in NNMS
@@ -371,11 +576,14 @@ def not_reproduced_lines(results: dict, args: argparse.Namespace) -> list[str]:
     short = [spec.title for spec in NNMS if results[spec.key]["energy"][1] < args.energy_max]
     if short:
         lines.append(f"- Stopped below {args.energy_max:g} J: {', '.join(short)} (see the energy column).")
+    followed = {t.get("ratio") for t in tongues if t["points"]}
+    missing = [k for k in args.tongue_ratios if k not in followed]
+    if missing:
+        lines.append(f"- No tongue followed from a located {', '.join(f'{k}:1' for k in missing)} resonance "
+                     "(none was located on the backbone, or its seed fell back onto it; see the table above).")
     lines += [
-        "- Tongues are not switched onto here: the frequency-locked stretches (3:1 on the symmetric "
-        "torsion, 7:1 on the antisymmetric one) are the backbones continued into them (the paper follows "
-        "the tongue branches); the 5:1 and 9:1 interactions appear only as located events (bp: a "
-        "multiplier pair of a coupled mode passing +1).",
+        "- The 3:1 tongue is the backbone continued into it (it captures the continuation), not a "
+        "branch switched onto as in the paper; the backbone beyond it comes from the detour.",
         "- The paper's wing-bending softening is larger than ours; our tip-tank connections barely "
         "deform in wing bending.",
     ]
@@ -448,7 +656,10 @@ def main() -> None:
     print(f"wrote {animate(branches[spec.key], flow, reduction, fe_model, spec, args.frames, args.out)}")
     tongue = tongue_study(branches[TORSION], model, flow, fe_model, reduction, args.resonance_harmonic, args.out)
     print(f"tongue: {tongue}", flush=True)
-    write_report(args.out, results, tongue, args)
+    hops = beyond_tongues(branches[TORSION], modes[TORSION], args, model, integrator)
+    tongues = tongue_folders(args.out / TORSION, model)
+    print(f"wrote {plot_torsion_tongues(args.out, branches[TORSION], hops, tongues)}")
+    write_report(args.out, results, tongue, hops, tongues, args)
     print(f"wrote {args.out / 'report.md'}, {args.out / 'report.json'}")
 
 

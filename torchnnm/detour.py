@@ -9,8 +9,9 @@ hang off it. The part beyond is reached by a homotopy in mode ``j``'s stiffness:
 1. mode ``j`` is detuned by the rank-one update ``K + delta (M phi_j)(M phi_j)'``, which moves its
    frequency only (shapes and other frequencies unchanged), so that ``f_j' / k`` lies on the far
    side of the branch's start and the detuned backbone never meets the resonance;
-2. the detuned model's backbone is continued from the given point (before the tongue) until its
-   frequency is past ``f_j / k`` by ``margin``;
+2. the detuned model's backbone is continued from the given point (before the tongue) until it
+   has crossed ``f_j / k`` and is ``margin`` away from it (past it, or back on the near side when
+   another interaction bends the branch back after the crossing);
 3. at that fixed period the detuning is relaxed to zero in steps, each corrected onto the model
    with the smaller detuning (the step halves when a correction fails).
 
@@ -83,6 +84,15 @@ def detuned_model(model: StructuralModel, mode: int, freq_hz: float) -> Structur
                            damping=model.damping)
 
 
+def default_margin(ratio: int) -> float:
+    """Relative distance from ``f_j / k`` at which the detour leaves the detuned backbone: ``0.045 / k^2``.
+
+    Higher-order tongues are narrower (0.5 % for a 3:1, 0.037 % for an 11:1); the margin must stay
+    inside the gap to the next resonance along the branch.
+    """
+    return 0.045 / ratio ** 2
+
+
 def past_tongue(
     problem: ShootingProblem,
     z0: torch.Tensor,
@@ -91,11 +101,15 @@ def past_tongue(
     mode: int,
     ratio: int,
     config: ContinuationConfig,
-    margin: float = 5e-3,
+    margin: float | None = None,
     detuning: float = 1.1,
     max_points: int = 40,
 ) -> DetourResult:
     """An orbit of ``problem``'s model on the backbone beyond its ``ratio``:1 tongue with ``mode``.
+
+    The detuned backbone is followed (towards growing energy) until it has crossed ``f_j / k`` and
+    is ``margin`` away from it; a branch that turns in frequency after crossing (another
+    interaction bending it back) is followed past the turn until it is ``margin`` away again.
 
     Parameters
     ----------
@@ -105,13 +119,14 @@ def past_tongue(
     ratio : ``k`` of the k:1 resonance (the tongue lies near ``f_j / k``)
     config : continuation settings; the detour uses its Newton and step settings, without
         stability analysis
-    margin : how far past ``f_j / k`` the orbit lies, relative (0.5 %: outside the tongue's base)
+    margin : relative distance from ``f_j / k`` of the orbit returned (default :func:`default_margin`)
     detuning : the detuned ``f_j' / k`` is this factor beyond the start frequency, on the side
         away from the tongue
     max_points : cap on the detuned backbone's points
     """
     if ratio < 1:
         raise ValueError(f"ratio must be >= 1, got {ratio}")
+    margin = default_margin(ratio) if margin is None else margin
     if not 0 < margin < 0.5:
         raise ValueError(f"margin must be in (0, 0.5), got {margin}")
     if not detuning > 1:
@@ -119,24 +134,25 @@ def past_tongue(
     model = problem.model
     f_j = float(model.linear_modes().omega[mode - 1]) / (2.0 * torch.pi)
     f_start, f_tongue = 1.0 / period, f_j / ratio
-    softening = f_tongue < f_start  # the branch moves down towards the tongue
-    if softening:
-        detuned_hz, target = ratio * f_start * detuning, f_tongue * (1.0 - margin)
-        stop = StopConfig(freq_min_hz=target, max_points=max_points)
-    else:
-        detuned_hz, target = ratio * f_start / detuning, f_tongue * (1.0 + margin)
-        stop = StopConfig(freq_max_hz=target, max_points=max_points)
-    detour_config = replace(config, stop=stop, detection=DetectionConfig(enabled=False))
+    side = 1.0 if f_start > f_tongue else -1.0  # +1: the branch comes down towards the tongue
+    detuned_hz = ratio * f_start * detuning ** side
+    detour_config = replace(config, stop=StopConfig(max_points=max_points), detection=DetectionConfig(enabled=False))
     detuned = _problem_of(problem, detuned_model(model, mode, detuned_hz))
     continuation = Continuation(detuned, z0, period, detour_config)
-    points = list(continuation)
+    points: list[BranchPoint] = []
+    crossed = False
+    for point in continuation:
+        points.append(point)
+        offset = (point.freq_hz - f_tongue) / f_tongue
+        crossed = crossed or offset * side < 0
+        if crossed and abs(offset) > margin:
+            break
     spent = sum(p.n_rhs_evals for p in points)
-    beyond = bool(points) and (points[-1].freq_hz < target if softening else points[-1].freq_hz > target)
-    if not beyond:
+    if not (crossed and points and abs(points[-1].freq_hz - f_tongue) > margin * f_tongue):
         reached = f"{points[-1].freq_hz:.6g} Hz" if points else "no point"
         return DetourResult(None, None, points, detuned_hz, 0, spent,
-                            f"the detuned backbone did not get past {target:.6g} Hz (reached {reached}; "
-                            f"{continuation.stop_reason})")
+                            f"the detuned backbone did not get {margin:.3g} past {f_tongue:.6g} Hz (reached "
+                            f"{reached} in {len(points)} points; {continuation.stop_reason or 'stopped'})")
     relaxed = relax_detuning(problem, points[-1].z0, points[-1].period, mode=mode, detuned_hz=detuned_hz,
                              config=config)
     spent += relaxed.n_rhs_evals

@@ -9,6 +9,9 @@ is, what its harmonics are, and the figures of the report.
   a higher mode at ``k`` times the NNM frequency.
 - :func:`resonating_mode` names that higher mode: the linear mode carrying most of harmonic ``k``
   of the orbit (modal amplitudes of the harmonic's displacement vector, ``Phi' M X_k``).
+- :func:`locking_mode` names the mode a backbone locked onto from the initial displacements alone:
+  the linear mode whose modal amplitude, relative to the NNM's own, grows most along the locked
+  stretch (the tongue's transition from one mode to the other), with ``k = round(f_j / f)``.
 - :func:`dof_harmonics` gives time series and Fourier amplitudes of chosen DOFs over one period
   (the seed's Fig. 13 b-d).
 """
@@ -112,6 +115,39 @@ def resonating_mode(model: StructuralModel, samples: OrbitSamples, harmonic: int
     modal[[m - 1 for m in exclude]] = 0.0
     best = int(np.argmax(modal))
     return best + 1, float(modal[best] / modal.sum())
+
+
+@dataclass(frozen=True)
+class Locking:
+    """The k:1 interaction a backbone locked onto: mode ``mode`` (1-based, linear ``mode_hz`` [Hz])
+    at ``ratio`` times the NNM frequency; ``growth`` is the rise of ``|q_mode / q_own|`` over the
+    locked stretch (modal amplitudes of the initial displacements)."""
+
+    mode: int
+    mode_hz: float
+    ratio: int
+    growth: float
+
+
+def locking_mode(model: StructuralModel, z0: np.ndarray, freq_hz: np.ndarray, stretch: np.ndarray,
+                 own_mode: int) -> Locking:
+    """The mode the branch locked onto along ``stretch`` (indices from :func:`locked_stretch`).
+
+    z0 : (points, 2n) initial states of the branch;  freq_hz : (points,) [Hz];  own_mode : 1-based
+    mode of the NNM. The stretch is compared with the point before it (its first point if none).
+    """
+    if len(stretch) == 0:
+        raise ValueError("locking_mode needs a non-empty locked stretch")
+    modes = model.linear_modes()
+    n = model.n_dofs
+    first, last = max(int(stretch[0]) - 1, 0), int(stretch[-1])
+    modal = np.abs(modes.shapes.T @ model.mass.numpy() @ np.asarray(z0)[[first, last], :n].T)
+    relative = modal / modal[own_mode - 1]
+    growth = relative[:, 1] - relative[:, 0]
+    growth[own_mode - 1] = -np.inf
+    best = int(np.argmax(growth))
+    mode_hz = float(modes.freq_hz[best])
+    return Locking(best + 1, mode_hz, round(mode_hz / float(freq_hz[last])), float(growth[best]))
 
 
 @dataclass(frozen=True)
