@@ -105,6 +105,29 @@ def test_small_mesh_mode_table_resembles_table_2(airframe):
     assert fin_bending and 8.0 < fin_bending[0] < 12.0
     assert fin_torsion and 14.0 < fin_torsion[0] < 20.0
     assert tail_symmetric and 18.0 < tail_symmetric[0] < 25.0
+    # paper: front fuselage torsion 22.76 Hz, below the symmetric wing torsion
+    front_torsion = [f for f, n in zip(freq, names) if n.startswith("antisymmetric front fuselage torsion")]
+    assert front_torsion and 12.0 < front_torsion[0] < symmetric[-1]
+
+
+@pytest.mark.parametrize("motion, expected", [("twist", "torsion"), ("lateral", "lateral bending"),
+                                              ("vertical", "vertical bending")])
+@pytest.mark.parametrize("half", ["front", "rear"])
+def test_fuselage_deformations_are_named_from_the_rigid_ring_motions(airframe, motion, expected, half):
+    """Rigid cross-section motions of the fuselage, largest in one half, get their own names."""
+    from torchnnm.fem.describe import _fuselage_deformation
+    nodes = airframe.groups["fuselage"]
+    x, y, z = airframe.coords[nodes].T
+    stations = np.round(x, 6)
+    centre = {s: z[stations == s].mean() for s in np.unique(stations)}
+    dz = z - np.array([centre[s] for s in stations])
+    weight = np.exp(-((x - (0.2 if half == "front" else 0.8) * x.max()) ** 2))
+    shape = np.zeros(airframe.n_dofs)
+    if motion == "twist":
+        shape[6 * nodes + 1], shape[6 * nodes + 2] = -weight * dz, weight * y
+    else:
+        shape[6 * nodes + (1 if motion == "lateral" else 2)] = weight
+    assert _fuselage_deformation(airframe, shape) == f"{half} fuselage {expected}"
 
 
 def test_invalid_config_names_the_field():

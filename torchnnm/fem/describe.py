@@ -2,7 +2,9 @@
 
 A mode is named after the component holding most of its kinetic energy, its symmetry about the
 ``y = 0`` plane (mirror of the shape against itself) and, for lifting surfaces, whether the
-front and rear spars move in phase (bending) or against each other (torsion). Modes below
+front and rear spars move in phase (bending) or against each other (torsion); for the fuselage,
+whether its cross-sections twist, translate sideways or vertically, and in which half (front /
+rear) that motion is largest (Table 2's "front fuselage torsion"). Modes below
 ``rigid_below_hz`` are rigid-body (suspension) or control-surface modes. The names are a reading
 aid, not a classification that other code relies on.
 """
@@ -67,6 +69,8 @@ def describe_modes(model: AircraftFeModel, shapes: np.ndarray, freq_hz: np.ndarr
             part = f"fin {_bending_or_torsion(model, column, 'fin')} (T-tail on top)"
         elif main in ("wing", "tanks", "htail", "fin"):
             part = f"{part} {_bending_or_torsion(model, column, main)}"
+        elif main == "fuselage":
+            part = _fuselage_deformation(model, column)
         names.append(f"{side} {part} ({100 * share[main] / total:.0f} % kinetic energy)")
     return names
 
@@ -87,3 +91,30 @@ def _bending_or_torsion(model: AircraftFeModel, shape: np.ndarray, group: str) -
     front = np.mean(motion[x <= np.quantile(x, 0.33)])
     rear = np.mean(motion[x >= np.quantile(x, 0.67)])
     return "torsion" if abs(front - rear) > abs(front + rear) else "bending"
+
+
+def _fuselage_deformation(model: AircraftFeModel, shape: np.ndarray) -> str:
+    """"front / rear fuselage torsion / lateral bending / vertical bending".
+
+    Each ring of fuselage nodes (one station x) is fitted with its rigid cross-section motion:
+    twist ``(-u_y dz + u_z dy) / r`` about the ring centre, lateral ``u_y`` and vertical ``u_z``
+    means; the deformation with the largest sum of squares over the rings names the mode, and the
+    station of its largest ring motion says front (ahead of mid-length) or rear.
+    """
+    nodes = model.groups["fuselage"]
+    coords = model.coords[nodes]
+    stations, ring = np.unique(np.round(coords[:, 0], 6), return_inverse=True)
+    dy = coords[:, 1]
+    dz = coords[:, 2] - (np.bincount(ring, coords[:, 2]) / np.bincount(ring))[ring]
+    radius = np.maximum(np.hypot(dy, dz), 1e-9)
+    uy, uz = shape[6 * nodes + 1], shape[6 * nodes + 2]
+    count = np.bincount(ring)
+    motions = {
+        "torsion": np.bincount(ring, (-uy * dz + uz * dy) / radius) / count,
+        "lateral bending": np.bincount(ring, uy) / count,
+        "vertical bending": np.bincount(ring, uz) / count,
+    }
+    kind = max(motions, key=lambda name: float(np.sum(motions[name] ** 2)))
+    largest = stations[int(np.argmax(np.abs(motions[kind])))]
+    half = "front" if largest < 0.5 * (stations.min() + stations.max()) else "rear"
+    return f"{half} fuselage {kind}"
