@@ -500,7 +500,7 @@ def write_report(out: Path, results: dict, tongue: dict, hops: list[dict], tongu
     lines += ["", "## Tongues of the symmetric wing torsion and the backbone beyond them", ""]
     lines += followed_tongue_lines(tongues, args) + [""] + hop_lines(hops)
     lines += ["", "![symmetric torsion with its tongues](fep_sym_torsion_tongues.png)", ""]
-    lines += ["", "## Not reproduced", ""] + not_reproduced_lines(results, tongues, args)
+    lines += ["", "## Not reproduced", ""] + not_reproduced_lines(results, tongues, hops, args)
     (out / "report.md").write_text("\n".join(lines) + "\n")
     (out / "report.json").write_text(json.dumps(json_ready({"nnms": results, "tongue": tongue, "beyond": hops,
                                                             "followed_tongues": tongues}), indent=2) + "\n")
@@ -568,7 +568,8 @@ def hop_lines(hops: list[dict]) -> list[str]:
                             "events"], rows)]
 
 
-def not_reproduced_lines(results: dict, tongues: list[dict], args: argparse.Namespace) -> list[str]:
+def not_reproduced_lines(results: dict, tongues: list[dict], hops: list[dict],
+                         args: argparse.Namespace) -> list[str]:
     """Differences from the seed's section IV that the numbers above show, one bullet each."""
     lines = [f"- Linear frequencies: {spec.title} {results[spec.key]['linear_hz']:.2f} Hz against the paper's "
              f"{spec.paper_hz:.2f} Hz" for spec in NNMS
@@ -577,10 +578,19 @@ def not_reproduced_lines(results: dict, tongues: list[dict], args: argparse.Name
     if short:
         lines.append(f"- Stopped below {args.energy_max:g} J: {', '.join(short)} (see the energy column).")
     followed = {t.get("ratio") for t in tongues if t["points"]}
-    missing = [k for k in args.tongue_ratios if k not in followed]
-    if missing:
-        lines.append(f"- No tongue followed from a located {', '.join(f'{k}:1' for k in missing)} resonance "
-                     "(none was located on the backbone, or its seed fell back onto it; see the table above).")
+    beyond = {h["growing_ratio"]: h for h in hops if h.get("found") and "growing_ratio" in h}
+    for k in args.tongue_ratios:
+        if k in followed:
+            continue
+        if k in beyond:
+            h = beyond[k]
+            lines.append(f"- The {k}:1 tongue is not followed from a located resonance on the backbone: the branch "
+                         f"of hop {h['hop']} (beyond the {h['ratio']}:1 tongue with mode {h['locked_mode']}) turns "
+                         f"into it, mode {h['growing_mode']} growing {h['growing_over_own'][0]:.3g} -> "
+                         f"{h['growing_over_own'][1]:.3g} of the torsion.")
+        else:
+            lines.append(f"- No {k}:1 tongue: none was located on the backbone (or its seed fell back onto it) "
+                         "and no branch beyond a tongue turned into one.")
     lines += [
         "- The 3:1 tongue is the backbone continued into it (it captures the continuation), not a "
         "branch switched onto as in the paper; the backbone beyond it comes from the detour.",
