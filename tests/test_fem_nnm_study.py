@@ -11,6 +11,7 @@ from torchnnm.fem.nnm_study import (
     find_mode,
     harmonic_vector,
     locked_stretch,
+    locking_mode,
     mode_row,
     read_modes_csv,
     resonating_mode,
@@ -76,3 +77,21 @@ def test_resonating_mode_is_the_one_carrying_the_harmonic():
     samples = OrbitSamples(phase, displacement, np.zeros_like(displacement))
     mode, share = resonating_mode(model, samples, 3)
     assert mode == 3 and share == pytest.approx(1.0, abs=1e-12)
+
+
+def test_locking_mode_is_the_one_growing_along_the_stretch():
+    """Mode 3 takes up amplitude over the last points while mode 2 stays a constant small share."""
+    mass = torch.diag(torch.tensor([1.0, 2.0, 1.0], dtype=torch.float64))
+    stiffness = torch.tensor([[2.0, -1.0, 0.0], [-1.0, 3.0, -1.0], [0.0, -1.0, 2.0]], dtype=torch.float64)
+    model = StructuralModel(mass, stiffness)
+    modes = model.linear_modes()
+    q1 = np.array([1.0, 1.2, 1.4, 1.5, 1.5])
+    q2 = 0.3 * q1
+    q3 = np.array([0.0, 0.0, 0.01, 0.2, 0.5])
+    z0 = np.concatenate([(modes.shapes @ np.stack([q1, q2, q3])).T, np.zeros((5, 3))], axis=1)
+    f1 = modes.freq_hz[0]
+    lock = locking_mode(model, z0, np.full(5, 0.99 * f1), np.array([3, 4]), own_mode=1)
+    assert lock.mode == 3 and lock.ratio == round(modes.freq_hz[2] / (0.99 * f1))
+    assert lock.growth == pytest.approx(0.5 / 1.5 - 0.01 / 1.4, rel=1e-12)
+    with pytest.raises(ValueError, match="non-empty"):
+        locking_mode(model, z0, np.full(5, f1), np.array([], dtype=int), own_mode=1)
