@@ -8,9 +8,9 @@ Needs the model files written by ``experiments/aircraft_build.py``. Prints
 2. the cost breakdown of one shooting iteration (trajectory, monodromy with the 2n tangents,
    linear algebra of the Newton step) as medians;
 3. how one shooting iteration scales with the number of retained modes (Craig-Bampton models
-   truncated to 100..500 modes, which are exactly the reductions with fewer modes, and a
-   synthetic model of 1048 DOFs with the same structure, since the cost does not depend on the
-   matrix values once the step count is fixed);
+   truncated to 100..500 modes, which are exactly the reductions with fewer modes, and at 1000
+   modes the real 1048-DOF reduction given by ``--model-1000`` (``experiments/aircraft_build.py
+   --modes 1000``) or else a synthetic model of 1048 DOFs with the template's frequency range);
 4. the backbone of the symmetric-wing-torsion NNM from low energy until it enters the 3:1
    tongue (its frequency locks within 0.05 % of a third of the coupled mode just below three
    times the NNM frequency: the continuation follows the family into the tongue, as in the
@@ -118,6 +118,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", type=Path, default=Path("runs/aircraft/aircraft.toml"))
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--model-1000", type=Path, default=None,
+                        help="aircraft.toml of a 1000-mode reduction for the scaling row (default: synthetic)")
     parser.add_argument("--backbone-repeats", type=int, default=1)
     parser.add_argument("--steps", type=int, default=256)
     parser.add_argument("--cutoff-hz", type=float, default=1500.0)
@@ -172,12 +174,15 @@ def main() -> None:
         z_small = z0[torch.cat([torch.arange(small.n_dofs), model.n_dofs + torch.arange(small.n_dofs)])]
         seconds = median_time(lambda: shooting_iteration(small, integrator, z_small, period), args.repeats)
         print(f"scaling: {n_modes:4d} modes ({small.n_dofs} DOFs): one shooting iteration {seconds:.3f} s")
-    big = synthetic(1048, model)
+    if args.model_1000 is not None:
+        big, kind = load_model(args.model_1000), f"reduction {args.model_1000}"
+    else:
+        big, kind = synthetic(1048, model), "synthetic"
     z_big = torch.zeros(2 * big.n_dofs, dtype=torch.float64)
     z_big[: big.n_dofs] = 1e-4 * torch.randn(big.n_dofs, generator=torch.Generator().manual_seed(1),
                                              dtype=torch.float64)
     seconds = median_time(lambda: shooting_iteration(big, integrator, z_big, period), 1)
-    print(f"scaling: 1000 modes (1048 DOFs, synthetic): one shooting iteration {seconds:.3f} s")
+    print(f"scaling: {big.n_dofs - 48:4d} modes ({big.n_dofs} DOFs, {kind}): one shooting iteration {seconds:.3f} s")
 
     tongue_mode, tongue_hz = expected_tongue(model, mode, freq)
     print(f"3:1 tongue expected where 3 f meets mode {tongue_mode} ({3 * tongue_hz:.3f} Hz), "

@@ -120,3 +120,33 @@ def test_the_tongue_is_followed_from_the_resonance_by_a_seeded_jump(narrow_branc
         q1 = shapes[:, 0] @ model.mass.numpy() @ branch.points[-1].z0[:2].numpy()
         assert np.all(np.diff(np.abs(q2)) > 0) and abs(q2[-1]) > 0.5 * abs(q1)
         assert np.sign(q2[-1] * q1) == -branch.side
+
+
+def test_a_resumed_branch_watches_the_modes_its_first_point_chose():
+    """The watch keeps mode 2 only while f2 / f <= max_ratio; on S11+ the frequency rises, so a
+    bound between f2 / f at the first point and at a later one separates the two choices."""
+    from dataclasses import replace
+
+    from torchnnm.continuation import ContinuationState
+    from torchnnm.events import DetectionConfig
+    from torchnnm.examples import example_path
+
+    model = load_model(example_path("twodof"))
+    start = linear_mode_start(model, 1)
+    problem = ShootingProblem(Flow(model, TorchdiffeqIntegrator(rtol=1e-8, atol=1e-8)),
+                              VelocityPhase(start.phase_dof, 2))
+    probe = ContinuationConfig(stop=StopConfig(energy_max=1.0, max_points=6), detection=DetectionConfig(enabled=False))
+    points = list(Continuation(problem, start.z0, start.period, probe))
+    f2 = model.linear_modes().freq_hz[1]
+    first, later = f2 / points[0].freq_hz, f2 / points[-2].freq_hz  # the first point, the resume point
+    assert later < first  # hardening
+    config = replace(probe, detection=DetectionConfig(resonance_max_ratio=0.5 * (first + later)))
+    uninterrupted = Continuation(problem, start.z0, start.period, config)
+    reference = list(uninterrupted)
+    state = ContinuationState(reference[-2], config.step.ds, uninterrupted.scaling)
+    origin = (reference[0].z0, reference[0].freq_hz)
+    resumed = Continuation(problem, start.z0, start.period, config, resume=state, watch_origin=origin)
+    naive = Continuation(problem, start.z0, start.period, config, resume=state)
+    list(resumed), list(naive)
+    assert list(uninterrupted.watched_modes) == list(resumed.watched_modes) == []
+    assert list(naive.watched_modes) == [2]  # what the resume used to watch

@@ -187,7 +187,7 @@ def compute_branch(
                          f"not energy_start={energy_start} with a start of mode {start.mode}")
     problem = ShootingProblem(Flow(model, integrator), make_phase(phase, start, model))
     meta = _branch_meta(model, mode, phase, integrator)
-    writer, state, n_resumed = None, None, 0
+    writer, state, n_resumed, watch_origin = None, None, 0, None
     if out is not None:
         out = Path(out)
         existing = read_branch(out) if resume and (out / "branch.csv").is_file() else None
@@ -202,12 +202,13 @@ def compute_branch(
                 fractions=harmonic_fractions(config.max_harmonic)).monodromy
             state = _with_floquet(resume_state(stored, config.step, monodromy=monodromy), model, config)
             n_resumed = len(stored)
+            watch_origin = (torch.as_tensor(stored.z0[0]), float(stored.freq_hz[0]))
         else:
             scaling = UnknownScaling(state_scale(model, start.z0, start.period), start.period).vector
             writer = BranchWriter(out, scaling=scaling.numpy(), meta=meta,
                                   extra_columns=STABILITY_COLUMNS)
             write_events_csv([], out / "events.csv")
-    continuation = Continuation(problem, start.z0, start.period, config, resume=state)
+    continuation = Continuation(problem, start.z0, start.period, config, resume=state, watch_origin=watch_origin)
     points: list[BranchPoint] = []
     began = time.perf_counter()
     try:

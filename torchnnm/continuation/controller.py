@@ -96,6 +96,11 @@ class Continuation:
 
     After iteration ends, ``stop_reason`` says why (a bound reached, or the step fell below
     ``ds_min`` with the corrector's last message).
+
+    resume : state to continue from instead of correcting ``(z0, period)`` (a stored branch)
+    watch_origin : ``(z0 (2n,), frequency [Hz])`` of the orbit whose nonlinear force chooses the
+        modes of the internal-resonance watch; default the first point seen. A resumed branch
+        passes its first stored point, so it watches what the uninterrupted run watched.
     """
 
     def __init__(
@@ -106,6 +111,7 @@ class Continuation:
         config: ContinuationConfig,
         *,
         resume: ContinuationState | None = None,
+        watch_origin: tuple[torch.Tensor, float] | None = None,
     ) -> None:
         fractions = harmonic_fractions(config.max_harmonic)
         if problem.fractions != fractions:
@@ -118,6 +124,7 @@ class Continuation:
         self.scaling: UnknownScaling | None = None if resume is None else resume.scaling
         self._watch: ResonanceWatch | None = None
         self._watch_built = False
+        self._watch_origin = watch_origin
 
     def __iter__(self) -> Iterator[BranchPoint]:
         config = self.config
@@ -301,12 +308,20 @@ class Continuation:
             (energy_gradient,) = torch.autograd.grad(self.problem.model.energy(z0), z0)
         return float(energy_gradient @ (tangent[:-1] * scaling.state))
 
+    @property
+    def watched_modes(self) -> np.ndarray:
+        """1-based numbers of the modes the internal-resonance watch follows (empty before the
+        first event check, or when nothing is watched)."""
+        return np.array([], dtype=int) if self._watch is None else np.asarray(self._watch.numbers)
+
     def _resonance_watch(self, point: BranchPoint) -> ResonanceWatch | None:
-        """The internal-resonance watch of this branch, chosen at the first point it sees."""
+        """The internal-resonance watch of this branch, chosen at ``watch_origin`` or else at the
+        first point it sees."""
         if not self._watch_built:
             detection = self.config.detection
+            z0, freq_hz = self._watch_origin if self._watch_origin is not None else (point.z0, point.freq_hz)
             self._watch = ResonanceWatch.for_branch(
-                self.problem.model, point.z0, point.freq_hz, max_ratio=detection.resonance_max_ratio,
+                self.problem.model, z0, freq_hz, max_ratio=detection.resonance_max_ratio,
                 coupling_tol=detection.resonance_coupling_tol)
             self._watch_built = True
         return self._watch
