@@ -28,9 +28,8 @@ import torch
 from .continuation import BranchPoint, Continuation, ContinuationConfig, StopConfig
 from .events import DetectionConfig
 from .flow import Flow
-from .integrators.base import state_scale
 from .model import StructuralModel
-from .newton import UnknownScaling, correct
+from .newton import correct_at_period
 from .shooting import ShootingProblem
 
 logger = logging.getLogger(__name__)
@@ -180,7 +179,7 @@ def relax_detuning(
         trial = max(remaining - step, 0.0)
         target_hz = f_j + trial * (detuned_hz - f_j)
         trial_problem = problem if trial == 0 else _problem_of(problem, detuned_model(model, mode, target_hz))
-        result = _correct_at_period(trial_problem, z, period, config)
+        result = correct_at_period(trial_problem, z, period, config=config.newton)
         relaxations += 1
         spent += result.n_rhs_evals
         if result.converged:
@@ -199,13 +198,3 @@ def relax_detuning(
 def _problem_of(problem: ShootingProblem, model: StructuralModel) -> ShootingProblem:
     """``problem`` with another model (same integrator, phase condition and sample fractions)."""
     return ShootingProblem(Flow(model, problem.flow.integrator), problem.phase, fractions=problem.fractions)
-
-
-def _correct_at_period(problem: ShootingProblem, z0: torch.Tensor, period: float, config: ContinuationConfig):
-    """Newton correction of ``z0`` with the period held fixed (the extra row is the period's unit vector)."""
-    model = problem.model
-    scaling = UnknownScaling(state_scale(model, z0, period), period)
-    anchored = problem.with_phase(problem.phase.anchored(z0, model))
-    fixed_period = torch.zeros(2 * model.n_dofs + 1, dtype=z0.dtype)
-    fixed_period[-1] = 1.0
-    return correct(anchored, z0, period, scaling=scaling, config=config.newton, tangent=fixed_period)

@@ -7,7 +7,8 @@ Unknowns are ``y = (z0, T)``. Each iteration solves, in the least-squares / mini
     [   p_z'   p_T  ]         [ 0]     (last row only with a predictor tangent p)
 
 The last row makes the correction orthogonal to the predictor (pseudo-arclength). Without it the
-minimum-norm correction converges to the nearest point of the family (used for the first point).
+minimum-norm correction converges to the nearest point of the family (used for the first point);
+with ``p`` the period's unit vector it holds the period fixed (:func:`correct_at_period`).
 For a conservative system the first ``2n`` rows are rank-deficient by one (energy is conserved),
 hence the Moore-Penrose solution rather than a plain solve.
 
@@ -20,6 +21,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from .integrators.base import state_scale
 from .shooting import ShootingEvaluation, ShootingProblem
 
 
@@ -192,3 +194,24 @@ def correct(
     return CorrectionResult(False, evaluation, config.max_iterations, tuple(history), n_rhs,
                             f"no convergence in {config.max_iterations} iterations "
                             f"(residual {history[-1]:.3g} > tol {config.tol:g})")
+
+
+def correct_at_period(
+    problem: ShootingProblem,
+    z0: torch.Tensor,
+    period: float,
+    *,
+    config: NewtonConfig,
+    scaling: UnknownScaling | None = None,
+) -> CorrectionResult:
+    """Correct ``z0`` ``(2n,)`` onto a periodic orbit of the given ``period`` [s], held fixed.
+
+    The phase condition is anchored at ``z0``; ``scaling`` defaults to the orbit scale of ``z0``.
+    """
+    model = problem.model
+    if scaling is None:
+        scaling = UnknownScaling(state_scale(model, z0, period), period)
+    anchored = problem.with_phase(problem.phase.anchored(z0, model))
+    fixed_period = torch.zeros(2 * model.n_dofs + 1, dtype=z0.dtype)
+    fixed_period[-1] = 1.0
+    return correct(anchored, z0, period, scaling=scaling, config=config, tangent=fixed_period)

@@ -18,7 +18,7 @@ import torch
 from ..events import Event, Probe, detect, locate
 from ..floquet import FloquetResult, floquet_analysis
 from ..integrators.base import state_scale
-from ..newton import CorrectionResult, UnknownScaling, correct, scaled_jacobian
+from ..newton import CorrectionResult, UnknownScaling, correct, correct_at_period, scaled_jacobian
 from ..resonance import ResonanceWatch, locate_resonance
 from ..shooting import ShootingEvaluation, ShootingProblem
 from .config import ContinuationConfig
@@ -259,11 +259,7 @@ class Continuation:
         amplitude = math.sqrt(2.0 * energy_share * event.energy) / float(modes.omega[event.mode - 1])
         seed = event.z0.clone()
         seed[:n] += sign * amplitude * shape
-        problem = self.problem.with_phase(self.problem.phase.anchored(seed, model))
-        fixed_period = torch.zeros(2 * n + 1, dtype=seed.dtype)
-        fixed_period[-1] = 1.0
-        result = correct(problem, seed, period, scaling=scaling, config=self.config.newton,
-                         tangent=fixed_period)
+        result = correct_at_period(self.problem, seed, period, config=self.config.newton, scaling=scaling)
         if not result.converged:
             logger.info("tongue seed at %.4g J (mode %d, sign %+d) did not converge: %s",
                         event.energy, event.mode, sign, result.message)
