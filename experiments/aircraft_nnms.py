@@ -46,6 +46,7 @@ from torchnnm.fem.nnm_study import (
     locked_stretch,
     locking_mode,
     markdown_table,
+    modal_amplitudes,
     mode_row,
     plot_normalised_feps,
     plot_tongue,
@@ -321,8 +322,7 @@ def beyond_tongues(torsion: Branch, mode: int, args: argparse.Namespace, model: 
         branch = read_branch(folder)
         events = read_events_csv(folder / "events.csv")
         grows = locking_mode(model, branch.z0, branch.freq_hz, np.arange(len(branch)), mode)
-        shapes, n = model.linear_modes().shapes, model.n_dofs
-        modal = np.abs(shapes.T @ model.mass.numpy() @ branch.z0[[0, -1], :n].T)
+        modal = modal_amplitudes(model, branch.z0[[0, -1]])
         record.update(growing_mode=grows.mode, growing_mode_hz=grows.mode_hz, growing_ratio=grows.ratio,
                       growing_over_own=[float(modal[grows.mode - 1, i] / modal[mode - 1, i]) for i in (0, 1)])
         record.update(energy=[float(branch.energy[0]), float(branch.energy[-1])],
@@ -349,8 +349,7 @@ def tongue_folders(folder: Path, model: StructuralModel) -> list[dict]:
             record.update(energy=[float(stored.energy[0]), float(stored.energy[-1])],
                           freq_hz=[float(stored.freq_hz[0]), float(stored.freq_hz[-1])])
             if mode is not None:
-                shapes, n = model.linear_modes().shapes, model.n_dofs
-                modal = np.abs(shapes.T @ model.mass.numpy() @ stored.z0[[0, -1], :n].T)
+                modal = modal_amplitudes(model, stored.z0[[0, -1]])
                 own = int(stored.meta["mode"]) - 1
                 record["mode_over_own"] = [float(modal[mode - 1, i] / modal[own, i]) for i in (0, 1)]
                 record["ratio"] = round(float(model.linear_modes().freq_hz[mode - 1]) / float(stored.freq_hz[0]))

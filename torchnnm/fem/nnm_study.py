@@ -129,6 +129,12 @@ class Locking:
     growth: float
 
 
+def modal_amplitudes(model: StructuralModel, z0: np.ndarray) -> np.ndarray:
+    """``|Phi' M x0|`` ``(n_modes, points)`` of the initial displacements of ``z0`` ``(points, 2n)``."""
+    n = model.n_dofs
+    return np.abs(model.linear_modes().shapes.T @ model.mass.numpy() @ np.asarray(z0)[:, :n].T)
+
+
 def locking_mode(model: StructuralModel, z0: np.ndarray, freq_hz: np.ndarray, stretch: np.ndarray,
                  own_mode: int) -> Locking:
     """The mode the branch locked onto along ``stretch`` (indices from :func:`locked_stretch`).
@@ -138,15 +144,13 @@ def locking_mode(model: StructuralModel, z0: np.ndarray, freq_hz: np.ndarray, st
     """
     if len(stretch) == 0:
         raise ValueError("locking_mode needs a non-empty locked stretch")
-    modes = model.linear_modes()
-    n = model.n_dofs
     first, last = max(int(stretch[0]) - 1, 0), int(stretch[-1])
-    modal = np.abs(modes.shapes.T @ model.mass.numpy() @ np.asarray(z0)[[first, last], :n].T)
+    modal = modal_amplitudes(model, np.asarray(z0)[[first, last]])
     relative = modal / modal[own_mode - 1]
     growth = relative[:, 1] - relative[:, 0]
     growth[own_mode - 1] = -np.inf
     best = int(np.argmax(growth))
-    mode_hz = float(modes.freq_hz[best])
+    mode_hz = float(model.linear_modes().freq_hz[best])
     return Locking(best + 1, mode_hz, round(mode_hz / float(freq_hz[last])), float(growth[best]))
 
 
