@@ -341,8 +341,7 @@ def tongue_folders(folder: Path, model: StructuralModel) -> list[dict]:
             continue
         stored = read_branch(path)
         meta = stored.meta
-        detail = str(meta.get("event", ""))
-        mode = int(detail.split("mode ")[1].split()[0]) if "mode " in detail else None
+        detail, mode = str(meta.get("event", "")), meta.get("tongue_mode")
         record = {"folder": path.name, "side": meta.get("side"), "event": detail, "points": len(stored),
                   "stop_reason": meta.get("stop_reason"), "mode": mode}
         if len(stored):

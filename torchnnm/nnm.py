@@ -270,7 +270,8 @@ def _follow_tongues(
             if tongue.number in writers:
                 writers[tongue.number].write_meta(stop_reason=tongue.stop_reason, complete=True,
                                                   branch_point_energy=tongue.event.energy,
-                                                  event=tongue.event.detail, side=tongue.side)
+                                                  event=tongue.event.detail, side=tongue.side,
+                                                  tongue_mode=tongue.event.mode)
     finally:
         for writer in writers.values():
             writer.close()
