@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import scipy.interpolate
 import torch
 
 import reference
@@ -268,25 +267,29 @@ def test_chain_default_settings_match_reference_up_to_energy_10(chain_file, mode
 LENGTH_FACTOR, MASS_FACTOR = 10.0, 3.0  # x -> c x, M, K -> a M, a K; k3 -> a k3 / c^2; E -> a c^2 E
 EYE = [[1.0, 0.0], [0.0, 1.0]]
 STIFFNESS = [[2.0, -1.0], [-1.0, 2.0]]
+#: variant model file, energy scale, and the map of a variant state (2n,) to the base model's state
 VARIANTS = {
     # the nonlinear DOF becomes the second one (K is unchanged by the swap)
-    "permuted": (model_toml(EYE, STIFFNESS, [(["1:1"], 0.5)], dofs=["2:1", "1:1"]), 1.0),
+    "permuted": (model_toml(EYE, STIFFNESS, [(["1:1"], 0.5)], dofs=["2:1", "1:1"]), 1.0,
+                 lambda z: z[[1, 0, 3, 2]]),
     "scaled": (model_toml(np.multiply(MASS_FACTOR, EYE), np.multiply(MASS_FACTOR, STIFFNESS),
                           [(["1:1"], 0.5 * MASS_FACTOR / LENGTH_FACTOR**2)], dofs=["1:1", "2:1"]),
-               MASS_FACTOR * LENGTH_FACTOR**2),
+               MASS_FACTOR * LENGTH_FACTOR**2, lambda z: z / LENGTH_FACTOR),
 }
 
 
-def _frequency_at(points, energy: np.ndarray) -> np.ndarray:
-    """Frequency of a branch interpolated (cubic spline in log energy) at ``energy``."""
-    log_e = np.log([p.energy for p in points])
-    return scipy.interpolate.CubicSpline(log_e, [p.freq_hz for p in points])(np.log(energy))
-
-
 def _check_invariance(twodof_backbones, tmp_path, variant: str, mode: int, energy_max: float):
+    """The variant's branch, mapped back to the base model's DOFs and units, is the base model's NNM.
+
+    Two checks: where both runs took the same steps (equal energies to 1e-9), the frequencies are
+    equal to 1e-7 (the integrator's absolute tolerance is not unit-free, so the two runs are not
+    bitwise the same); and every other point's frequency equals the independent reference's of the base
+    model at the same energy to 1e-6. (Interpolating the base branch instead is not accurate enough
+    between its points, which are a factor 3-4 apart in energy near 100 J with ``ds_max = 0.5``.)
+    """
     _, branches = twodof_backbones
     base, _ = branches[mode]
-    text, energy_scale = VARIANTS[variant]
+    text, energy_scale, to_base = VARIANTS[variant]
     model = load_model(write_model(tmp_path, text))
     config = ContinuationConfig(step=StepSizeConfig(ds_max=0.5),
                                 stop=StopConfig(energy_max=energy_max * energy_scale), detection=NO_EVENTS)
@@ -295,12 +298,21 @@ def _check_invariance(twodof_backbones, tmp_path, variant: str, mode: int, energ
     energy = np.array([p.energy for p in other]) / energy_scale
     # the default start is unit-free (up to its bisection tolerance of ~2e-6 in amplitude)
     assert energy[0] == pytest.approx(base[0].energy, rel=1e-5)
-    inside = (energy > base[0].energy) & (energy < base[-1].energy)
-    assert inside.sum() >= 5
-    expected = _frequency_at(base, energy[inside])
-    got = np.array([p.freq_hz for p in other])[inside]
-    error = np.abs(got - expected) / expected
-    assert error.max() < 1e-6, error
+    base_energy = np.array([p.energy for p in base])
+    same_steps = 0
+    for point, point_energy in zip(other, energy):
+        nearest = int(np.argmin(np.abs(base_energy - point_energy)))
+        if abs(base_energy[nearest] - point_energy) < 1e-9 * point_energy:
+            same_steps += 1
+            assert point.freq_hz == pytest.approx(base[nearest].freq_hz, rel=1e-7)
+    assert same_steps >= 3
+    ref_model = reference.read_model(example_path("twodof"))
+    for index in range(1, len(other), 2):
+        z0 = to_base(other[index].z0.numpy())
+        assert ref_model.energy(z0) == pytest.approx(energy[index], rel=1e-12)
+        orbit = reference.orbit_at_energy(ref_model, z0, other[index].period)
+        assert orbit.residual < 1e-9
+        assert other[index].freq_hz == pytest.approx(orbit.freq_hz, rel=1e-6), (index, energy[index])
 
 
 @pytest.mark.parametrize("variant", ["permuted", "scaled"])
