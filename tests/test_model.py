@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from torchnnm.elements import ELEMENT_TYPES, CubicSpring
+from torchnnm.elements import ELEMENT_TYPES, AbstractElement, CubicSpring, DryFriction, NonlinearDamper
 from torchnnm.model import ModelError, StructuralModel
 
 F64 = torch.float64
@@ -70,6 +70,44 @@ def test_tangent_operator_matches_central_differences():
         e[i] = step
         columns.append((model.vector_field(z + e) - model.vector_field(z - e)) / (2 * step))
     torch.testing.assert_close(operator, torch.stack(columns, dim=1), rtol=1e-8, atol=1e-9)
+
+
+class _PairCoupling(AbstractElement):
+    """A force that is not of connection form (rank two): ``f = a (x_i^2 x_j, x_i x_j^2) + c v_i x_j``."""
+
+    type_name = "test_pair_coupling"
+    conservative = False
+
+    def force(self, x, v):
+        i, j = self.dofs
+        force = torch.zeros_like(x)
+        force[..., i] = 0.8 * x[..., i] ** 2 * x[..., j] + 0.3 * v[..., i] * x[..., j]
+        force[..., j] = 0.8 * x[..., i] * x[..., j] ** 2
+        return force
+
+    def potential(self, x):
+        return torch.zeros(x.shape[:-1], dtype=x.dtype)
+
+    @classmethod
+    def from_spec(cls, spec, resolve_dof, n_dofs):
+        raise NotImplementedError
+
+
+def test_tangent_field_matches_central_differences_of_the_vector_field():
+    """Connection elements (rank-one path, with velocity-dependent laws) and another element
+    (Jacobian path), on a non-diagonal mass: rows of ``tangents @ (dg/dz)'``."""
+    base = three_dof_model()
+    elements = [*base.elements, DryFriction(3, [0, 2], 0.6, 0.5), NonlinearDamper(3, [1], 0.9, 2.0),
+                _PairCoupling(3, [0, 2])]
+    model = StructuralModel(base.mass, base.stiffness, elements)
+    z = torch.tensor([0.3, -0.2, 0.5, 1.0, 0.4, -0.7], dtype=F64)
+    tangents = torch.randn(7, 6, dtype=F64, generator=torch.Generator().manual_seed(3))
+    step = 1e-6
+    expected = torch.stack([(model.vector_field(z + step * t) - model.vector_field(z - step * t))
+                            / (2 * step) for t in tangents])
+    torch.testing.assert_close(model.tangent_field(z, tangents), expected, rtol=1e-8, atol=1e-9)
+    torch.testing.assert_close(model.tangent_field(z, tangents), tangents @ model.tangent_operator(z).T,
+                               rtol=1e-13, atol=1e-13)
 
 
 def test_cubic_spring_force_is_gradient_of_its_potential():

@@ -8,7 +8,7 @@ import numpy as np
 import scipy.linalg
 import torch
 
-from .elements import AbstractElement
+from .elements import AbstractElement, ConnectionElement
 
 DTYPE = torch.float64
 
@@ -177,6 +177,29 @@ class StructuralModel(torch.nn.Module):
         eye = torch.eye(n, dtype=z.dtype)
         top = torch.cat([torch.zeros_like(eye), eye], dim=1)
         return torch.cat([top, torch.cat([-stiffness, -damping], dim=1)], dim=0)
+
+    def tangent_field(self, z: torch.Tensor, tangents: torch.Tensor) -> torch.Tensor:
+        """Derivatives of tangent vectors along the flow: ``tangents @ (dg/dz)'``, ``(m, 2n)``.
+
+        ``z`` is one state ``(2n,)`` and ``tangents`` a batch of row vectors ``(m, 2n)``. Equal to
+        ``tangents @ tangent_operator(z).T`` without forming ``dg/dz``: the linear part is one
+        ``(m, n) x (n, n)`` product and each :class:`~torchnnm.elements.ConnectionElement` a rank-one
+        update ``(t_x b k + t_v b c) (M^-1 b)'``, so a call costs about ``m n^2`` multiply-adds
+        instead of ``8 m n^2`` plus ``n^3`` per element. Other elements use their ``jacobian``.
+        """
+        n = self.n_dofs
+        x, v = z.split(n)
+        dx, dv = tangents.split(n, dim=-1)
+        accel = -(dx @ self.minv_stiffness.T)
+        for element in self.elements:
+            if isinstance(element, ConnectionElement):
+                k, c = element.law_derivatives(x, v)
+                rate = (dx @ element.localisation) * k + (dv @ element.localisation) * c
+                accel = accel - rate.unsqueeze(-1) * (self.mass_inverse @ element.localisation)
+            else:
+                stiffness, damping = element.jacobian(x, v)
+                accel = accel - (dx @ stiffness.T + dv @ damping.T) @ self.mass_inverse
+        return torch.cat([dv, accel], dim=-1)
 
     def energy(self, z: torch.Tensor) -> torch.Tensor:
         """Total energy ``1/2 v'Mv + 1/2 x'Kx + sum of element potentials``, shape ``(...)`` [J]."""

@@ -141,16 +141,20 @@ class ConnectionElement(AbstractElement):
     def potential(self, x: torch.Tensor) -> torch.Tensor:
         return self.law_potential(self.deformation(x))
 
-    def jacobian(self, x: torch.Tensor, v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``b k b'`` and ``b c b'`` with ``k = dlaw/dd``, ``c = dlaw/dd'`` from one backward pass."""
+    def law_derivatives(self, x: torch.Tensor, v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``k = dlaw/dd`` [N/m] and ``c = dlaw/dd'`` [N s/m] at one state (scalars), by autograd."""
         with torch.enable_grad():
             d = self.deformation(x).detach().requires_grad_(True)
             d_dot = self.deformation(v).detach().requires_grad_(True)
             k, c = torch.autograd.grad(self.law(d, d_dot), (d, d_dot), allow_unused=True)
+        zero = torch.zeros((), dtype=x.dtype)
+        return (zero if k is None else k), (zero if c is None else c)
+
+    def jacobian(self, x: torch.Tensor, v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``b k b'`` and ``b c b'`` with ``k``, ``c`` from :meth:`law_derivatives`."""
+        k, c = self.law_derivatives(x, v)
         outer = torch.outer(self.localisation, self.localisation)
-        stiffness = outer * k if k is not None else torch.zeros_like(outer)
-        damping = outer * c if c is not None else torch.zeros_like(outer)
-        return stiffness, damping
+        return outer * k, outer * c
 
 
 def resolve_connection_dofs(

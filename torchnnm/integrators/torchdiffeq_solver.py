@@ -20,8 +20,9 @@ class TorchdiffeqIntegrator(AbstractIntegrator):
 
     Time is normalised to ``tau = t / period`` so one period is ``tau`` in ``[0, 1]``. The batch of
     tangent vectors travels as extra rows of the state and shares the trajectory: their derivative
-    is one product with the vector field's Jacobian at the current state, which the model assembles
-    from autograd derivatives of its elements (no hand-derived Jacobians).
+    is the vector field's Jacobian at the current state applied to them
+    (:meth:`~torchnnm.model.StructuralModel.tangent_field`, from autograd derivatives of the
+    elements, low-rank for connection elements; no hand-derived Jacobians).
 
     Parameters
     ----------
@@ -81,8 +82,8 @@ class TorchdiffeqIntegrator(AbstractIntegrator):
             def rhs(_t: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
                 evaluations[0] += 1
                 z = y[0]
-                operator = period * model.tangent_operator(z)
-                return torch.cat([field_scaled(z).unsqueeze(0), y[1:] @ operator.T], dim=0)
+                tangent_rates = period * model.tangent_field(z, y[1:])
+                return torch.cat([field_scaled(z).unsqueeze(0), tangent_rates], dim=0)
 
         options: dict[str, object]
         if self.method in _FIXED:
