@@ -4,12 +4,13 @@ from __future__ import annotations
 import importlib.metadata
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from conftest import write_model
+from conftest import chain_matrices, model_toml, write_model
 from torchnnm.batch import prepare_run_dir
 from torchnnm.experiment import ExperimentConfigError, load_experiment, seed_everything
 
@@ -132,3 +133,20 @@ def test_run_folder_records_config_and_versions(config_path, tmp_path):
                     tmp_path / "run", resume=True)  # execution settings may change
     with pytest.raises(ValueError, match=r"continuation\.ds_max: stored 0\.2, now 0\.25"):
         prepare_run_dir(load_experiment(config_path), tmp_path / "run", resume=True)
+
+
+@pytest.mark.parametrize("name", ["twodof_fep", "twodof_k3_sweep", "aircraft_backbones"])
+def test_shipped_experiment_configs_validate(name, tmp_path):
+    """Every config under experiments/ has known keys of the right types. The aircraft one needs
+    runs/aircraft (built by experiments/aircraft_build.py): its model is swapped for a 24-DOF chain
+    with one cubic spring, which has the modes it names."""
+    path = Path(__file__).parents[1] / "experiments" / f"{name}.toml"
+    overrides = [f'output.dir="{tmp_path / "run"}"']
+    if name == "aircraft_backbones":
+        mass, stiffness = chain_matrices(24)
+        model = write_model(tmp_path, model_toml(mass.tolist(), stiffness.tolist(), [(["3"], -2.0)]))
+        overrides.append(f'experiment.model="{model}"')
+    config = load_experiment(path, overrides)
+    assert config.branches() and config.make_integrator() is not None
+    if name == "aircraft_backbones":
+        assert config.modes == (10, 15, 18, 20) and config.make_integrator().name == "modal_splitting"
