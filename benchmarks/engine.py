@@ -1,29 +1,34 @@
 """Cost of the NNM engine: backbone points, Newton iterations, batched vs finite-difference monodromy.
 
-    python benchmarks/engine.py [--models twodof chain100] [--repeats 3] [--chain-repeats 1]
-                                [--twodof-points 12] [--chain-points 2]
+    python benchmarks/engine.py [--models twodof chain100 chain100-splitting] [--repeats 3]
+                                [--twodof-points 12] [--chain-points 4] [--splitting-points 12]
 
-Runtime on the shared 2-core machine (load 5-8): about 3 minutes for twodof, about 10 minutes for
-chain100, whose batched monodromy alone takes ~150 s since the tangents are error-controlled
-(13,080 RHS evaluations vs 2,121 before; hence one repeat and two points by default there).
+Three rows, each the mode-1 backbone with bifurcation detection off (its localisation is measured
+by ``benchmarks/detection.py``), Newton tol 1e-6 and the default steps:
 
-Two models: the seed's 2-DOF example (``twodof``) and a 100-DOF fixed-fixed spring-mass chain
-(unit masses and springs) with three cubic springs (to ground at DOF 10, k3 = 1; between DOFs 50
-and 51, k3 = 2; to ground at DOF 90, k3 = 0.5). Each backbone is mode 1 with the default settings
-(dopri8, rtol = atol = 1e-10, Newton tol 1e-6, default steps), bifurcation detection off (its
-localisation is measured elsewhere), started from the linear mode at a multiple of the default
-start energy: ``--twodof-start-factor`` (default 1000: nonlinear forces ~10 % of the linear ones)
-and ``--chain-start-factor`` (default 1, the default start: with 10 or 1000 the first 100-DOF
-point took over 10 minutes or did not converge). At the default start (1e-4) a step needs no
-Newton iteration at all, so the 100-DOF Newton count is 0 and its time is one flow evaluation.
+- ``twodof``: the seed's 2-DOF example, dopri8 at rtol = atol = 1e-10 (the defaults), started at
+  ``--twodof-start-factor`` (default 1000) times the default start energy, where the nonlinear
+  forces are about 10 % of the linear ones;
+- ``chain100``: a 100-DOF fixed-fixed chain (:func:`chain_model`: seeded random masses, unit
+  springs, three cubic springs), same integrator, started at ``--chain-start-factor`` (default
+  100) times the default start energy, where every step needs Newton iterations;
+- ``chain100-splitting``: the same chain and start with the integrator for stiff models with
+  a diagonal modal operator and low-rank nonlinearity (``modal_splitting``, ``--splitting-steps``
+  per period, default 1024).
+
 Reported, as medians:
 
 - time per backbone point [s] and Newton iterations per point (over the points after the first);
 - one monodromy evaluation [s] at the last backbone point: ``Flow.evaluate`` (trajectory + 2n
-  batched tangents) vs ``Flow.monodromy_finite_difference`` (4n perturbed trajectories), over
-  ``--repeats`` runs, with their RHS evaluation counts and the max relative difference of the two.
+  batched tangents) vs ``Flow.monodromy_finite_difference`` (4n perturbed trajectories, central
+  differences), ``--repeats`` runs each, their right-hand-side evaluation counts (nonlinear
+  kick evaluations for the splitting) and ``max |Phi_batched - Phi_FD| / max |Phi_batched|``;
+- for the splitting row, ``max |Phi - Phi_ref| / max |Phi_ref|`` against the dopri8 batched
+  monodromy (rtol 1e-10) at the same point.
 
-One thread (``torch.set_num_threads(1)``); wall-clock ``time.perf_counter``.
+Runtime on the 2-core machine, one thread: about 25 s for twodof, 12 minutes for chain100 (one
+error-controlled batched monodromy of the chain costs about a minute: 13,000-16,000 evaluations
+of a (201, 200) augmented state), 2 minutes for chain100-splitting.
 """
 from __future__ import annotations
 
@@ -39,25 +44,35 @@ from torchnnm.elements import CubicSpring
 from torchnnm.events import DetectionConfig
 from torchnnm.examples import example_path
 from torchnnm.flow import Flow
-from torchnnm.integrators import TorchdiffeqIntegrator
+from torchnnm.integrators import AbstractIntegrator, ModalSplittingIntegrator, TorchdiffeqIntegrator
 from torchnnm.io import load_model
 from torchnnm.model import StructuralModel
 from torchnnm.shooting import ShootingProblem, VelocityPhase
 
 
-def chain_model(n: int = 100) -> StructuralModel:
-    """Fixed-fixed chain of ``n`` unit masses and ``n + 1`` unit springs, three cubic springs."""
+def chain_model(n: int = 100, *, seed: int = 0) -> StructuralModel:
+    """Fixed-fixed chain of ``n`` masses and ``n + 1`` unit springs, three cubic springs.
+
+    The masses [kg] are drawn uniformly in [0.5, 1.5] (``seed``); the cubic springs are to ground
+    at DOF 10 (k3 = 1), between DOFs 50 and 51 (k3 = 2) and to ground at DOF 90 (k3 = 0.5). On a
+    uniform chain the low modes are commensurate (``omega_k / omega_1 = 2.000, 2.999, 3.998, ...``),
+    so the mode-1 backbone meets a 3:1 internal resonance within 0.02 % of its linear frequency and
+    Newton stalls from a linear guess at 100 times the default start energy. With seed 0 the ratios
+    are 1.944, 2.958, 3.949, 4.812, 5.826, ..., all below the integers, and hardening moves them
+    further away.
+    """
+    masses = np.random.default_rng(seed).uniform(0.5, 1.5, n)
     stiffness = 2.0 * np.eye(n) - np.eye(n, k=1) - np.eye(n, k=-1)
     elements = [CubicSpring(n, [9], 1.0), CubicSpring(n, [49, 50], 2.0), CubicSpring(n, [89], 0.5)]
-    return StructuralModel(np.eye(n), stiffness, elements, name=f"chain{n}")
+    return StructuralModel(np.diag(masses), stiffness, elements, name=f"chain{n}")
 
 
-def backbone(model: StructuralModel, points: int, start_factor: float) -> tuple[list, list[float], str]:
-    """Mode-1 backbone with default settings; the points, the wall time of each, the stop reason."""
+def backbone(model: StructuralModel, points: int, start_factor: float,
+             integrator: AbstractIntegrator) -> tuple[list, list[float], str]:
+    """Mode-1 backbone; the points, the wall time [s] of each, the stop reason."""
     default_energy = linear_mode_start(model, 1).energy
     start = linear_mode_start(model, 1, energy=start_factor * default_energy)
-    flow = Flow(model, TorchdiffeqIntegrator())
-    problem = ShootingProblem(flow, VelocityPhase(start.phase_dof, model.n_dofs))
+    problem = ShootingProblem(Flow(model, integrator), VelocityPhase(start.phase_dof, model.n_dofs))
     config = ContinuationConfig(stop=StopConfig(max_points=points),
                                 detection=DetectionConfig(enabled=False))
     found, seconds = [], []
@@ -71,8 +86,10 @@ def backbone(model: StructuralModel, points: int, start_factor: float) -> tuple[
     return found, seconds, continuation.stop_reason
 
 
-def monodromy_timings(model: StructuralModel, z0: torch.Tensor, period: float, repeats: int) -> dict:
-    flow = Flow(model, TorchdiffeqIntegrator())
+def monodromy_timings(model: StructuralModel, z0: torch.Tensor, period: float, repeats: int,
+                      integrator: AbstractIntegrator) -> dict:
+    """Median times [s] of the batched and the finite-difference monodromy, and their difference."""
+    flow = Flow(model, integrator)
     batched_s, difference_s = [], []
     for _ in range(repeats):
         began = time.perf_counter()
@@ -83,6 +100,7 @@ def monodromy_timings(model: StructuralModel, z0: torch.Tensor, period: float, r
         difference_s.append(time.perf_counter() - began)
     phi = batched.monodromy
     return {
+        "monodromy": phi,
         "batched_s": statistics.median(batched_s),
         "difference_s": statistics.median(difference_s),
         "batched_rhs": batched.n_rhs_evals,
@@ -91,9 +109,10 @@ def monodromy_timings(model: StructuralModel, z0: torch.Tensor, period: float, r
     }
 
 
-def measure(name: str, model: StructuralModel, points: int, repeats: int, start_factor: float) -> dict:
+def measure(name: str, model: StructuralModel, points: int, repeats: int, start_factor: float,
+            integrator: AbstractIntegrator, *, check_against_dopri8: bool = False) -> dict:
     print(f"[{name}] backbone of mode 1, {points} points ...", flush=True)
-    found, seconds, reason = backbone(model, points, start_factor)
+    found, seconds, reason = backbone(model, points, start_factor, integrator)
     if not found:
         raise SystemExit(f"[{name}] no point converged ({reason}); try a smaller start factor")
     steps = found[1:] or found
@@ -104,49 +123,61 @@ def measure(name: str, model: StructuralModel, points: int, repeats: int, start_
         "dofs": model.n_dofs,
         "points": len(found),
         "energy": f"{found[0].energy:.3g}..{last.energy:.3g}",
+        "shift": last.freq_hz * linear_mode_start(model, 1).period - 1.0,
         "s_per_point": statistics.median(seconds[1:] or seconds),
         "first_point_s": seconds[0],
         "newton_per_point": statistics.median([p.newton_iters for p in steps]),
         "newton_mean": float(np.mean([p.newton_iters for p in steps])),
+        "vs_dopri8": None,
     }
-    row.update(monodromy_timings(model, last.z0, last.period, repeats))
+    row.update(monodromy_timings(model, last.z0, last.period, repeats, integrator))
+    if check_against_dopri8:
+        print(f"[{name}] dopri8 reference monodromy ...", flush=True)
+        reference = Flow(model, TorchdiffeqIntegrator()).evaluate(last.z0, last.period).monodromy
+        row["vs_dopri8"] = float((row["monodromy"] - reference).abs().max() / reference.abs().max())
     return row
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--models", nargs="+", choices=("twodof", "chain100"),
-                        default=["twodof", "chain100"], help="which models to run")
-    parser.add_argument("--repeats", type=int, default=3, help="monodromy evaluations per method, 2-DOF")
-    parser.add_argument("--chain-repeats", type=int, default=1,
-                        help="monodromy evaluations per method, 100-DOF")
+    parser.add_argument("--models", nargs="+", choices=("twodof", "chain100", "chain100-splitting"),
+                        default=["twodof", "chain100", "chain100-splitting"], help="which rows to run")
+    parser.add_argument("--repeats", type=int, default=3, help="monodromy evaluations per method")
     parser.add_argument("--twodof-points", type=int, default=12, help="backbone points, 2-DOF")
-    parser.add_argument("--chain-points", type=int, default=2, help="backbone points, 100-DOF chain")
+    parser.add_argument("--chain-points", type=int, default=4, help="backbone points, chain, dopri8")
+    parser.add_argument("--splitting-points", type=int, default=12, help="backbone points, chain, splitting")
+    parser.add_argument("--splitting-steps", type=int, default=1024, help="splitting steps per period")
     parser.add_argument("--twodof-start-factor", type=float, default=1000.0,
                         help="2-DOF start energy as a multiple of the default start energy")
-    parser.add_argument("--chain-start-factor", type=float, default=1.0,
-                        help="100-DOF start energy as a multiple of the default start energy")
+    parser.add_argument("--chain-start-factor", type=float, default=100.0,
+                        help="chain start energy as a multiple of the default start energy")
     args = parser.parse_args()
     torch.set_num_threads(1)
     rows = []
     if "twodof" in args.models:
         rows.append(measure("twodof", load_model(example_path("twodof")), args.twodof_points,
-                            args.repeats, args.twodof_start_factor))
+                            args.repeats, args.twodof_start_factor, TorchdiffeqIntegrator()))
     if "chain100" in args.models:
-        rows.append(measure("chain100", chain_model(100), args.chain_points, args.chain_repeats,
-                            args.chain_start_factor))
-    header = (f"{'model':<9} {'DOFs':>4} {'pts':>3} {'energy [J]':>19} {'s/point':>8} {'1st pt s':>8} "
-              f"{'Newton/pt':>9} {'(mean)':>6} {'Phi batched s':>13} {'Phi FD s':>9} "
-              f"{'RHS b/FD':>11} {'|b-FD|/|b|':>10}")
+        rows.append(measure("chain100", chain_model(100), args.chain_points, args.repeats,
+                            args.chain_start_factor, TorchdiffeqIntegrator()))
+    if "chain100-splitting" in args.models:
+        splitting = ModalSplittingIntegrator(steps_per_period=args.splitting_steps)
+        rows.append(measure("chain100-splitting", chain_model(100), args.splitting_points, args.repeats,
+                            args.chain_start_factor, splitting, check_against_dopri8=True))
+    header = (f"{'model':<18} {'DOFs':>4} {'pts':>3} {'energy [J]':>19} {'df/f0':>8} {'s/point':>8} "
+              f"{'1st pt s':>8} {'Newton/pt':>9} {'(mean)':>6} {'Phi batched s':>13} {'Phi FD s':>9} "
+              f"{'RHS b/FD':>11} {'|b-FD|/|b|':>10} {'vs dopri8':>9}")
     print()
-    print("medians; one thread; default settings (dopri8 rtol 1e-10, Newton tol 1e-6)")
+    print("medians; one thread; Newton tol 1e-6; dopri8 rtol 1e-10 unless the row says splitting")
     print(header)
     print("-" * len(header))
     for r in rows:
-        print(f"{r['model']:<9} {r['dofs']:>4} {r['points']:>3} {r['energy']:>19} {r['s_per_point']:>8.2f} "
-              f"{r['first_point_s']:>8.2f} {r['newton_per_point']:>9.1f} {r['newton_mean']:>6.2f} "
-              f"{r['batched_s']:>13.3f} {r['difference_s']:>9.3f} "
-              f"{r['batched_rhs']:>5}/{r['difference_rhs']:<5} {r['max_rel_diff']:>10.2e}")
+        versus = "-" if r["vs_dopri8"] is None else f"{r['vs_dopri8']:.2e}"
+        counts = f"{r['batched_rhs']}/{r['difference_rhs']}"
+        print(f"{r['model']:<18} {r['dofs']:>4} {r['points']:>3} {r['energy']:>19} {r['shift']:>8.2e} "
+              f"{r['s_per_point']:>8.2f} {r['first_point_s']:>8.2f} {r['newton_per_point']:>9.1f} "
+              f"{r['newton_mean']:>6.2f} {r['batched_s']:>13.3f} {r['difference_s']:>9.3f} "
+              f"{counts:>11} {r['max_rel_diff']:>10.2e} {versus:>9}")
 
 
 if __name__ == "__main__":
