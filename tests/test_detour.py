@@ -15,6 +15,7 @@ import pytest
 import scipy.linalg
 
 import reference
+from conftest import model_toml
 from torchnnm.continuation import Continuation, ContinuationConfig, StopConfig, linear_mode_start
 from torchnnm.detour import detuned_model, past_tongue
 from torchnnm.events import DetectionConfig
@@ -23,20 +24,9 @@ from torchnnm.integrators import TorchdiffeqIntegrator
 from torchnnm.io import load_model
 from torchnnm.shooting import ShootingProblem, VelocityPhase
 
-LOCKING = """
-[model]
-name = "locking_tongue"
-mass = [[1.0, 0.0], [0.0, 1.0]]
-stiffness = [[2.0, -1.0], [-1.0, 16.0]]
-dofs = ["1:1", "2:1"]
-
-[[nonlinearity]]
-type = "cubic_spring"
-dofs = ["1:1"]
-k3 = -1.0
-"""
 STIFFNESS = np.array([[2.0, -1.0], [-1.0, 16.0]])
 K3 = -1.0
+LOCKING = model_toml(np.eye(2), STIFFNESS, [(["1:1"], K3)], dofs=["1:1", "2:1"], name="locking_tongue")
 CONFIG = ContinuationConfig(stop=StopConfig(energy_max=0.3, max_points=60),
                             detection=DetectionConfig(enabled=False))
 

@@ -14,6 +14,7 @@ import scipy.linalg
 import torch
 
 import reference
+from conftest import model_toml
 from torchnnm.continuation import Continuation, ContinuationConfig, StopConfig, linear_mode_start
 from torchnnm.flow import Flow
 from torchnnm.integrators import TorchdiffeqIntegrator
@@ -22,18 +23,8 @@ from torchnnm.resonance import ResonanceWatch
 from torchnnm.shooting import ShootingProblem, VelocityPhase
 from torchnnm.tongues import follow_branch_points, resonance_ratio
 
-NARROW = """
-[model]
-name = "narrow_tongue"
-mass = [[1.0, 0.0], [0.0, 1.0]]
-stiffness = [[1.05, -0.05], [-0.05, 9.65]]
-dofs = ["1:1", "2:1"]
-
-[[nonlinearity]]
-type = "cubic_spring"
-dofs = ["1:1"]
-k3 = 1.0
-"""
+NARROW = model_toml(np.eye(2), [[1.05, -0.05], [-0.05, 9.65]], [(["1:1"], 1.0)], dofs=["1:1", "2:1"],
+                    name="narrow_tongue")
 
 
 def test_rotation_of_a_linear_mode_is_the_exact_one():
