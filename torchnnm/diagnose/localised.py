@@ -1,0 +1,251 @@
+"""Forced response of a linear structure with localised connection nonlinearities, in the frequency domain.
+
+The structure is ``M x'' + C x' + K x + B g(B' x, B' x') = f(t)``: a linear part and ``k`` connection
+elements (:class:`~torchnnm.elements.ConnectionElement`) whose forces act through the localisation
+matrix ``B`` (n, k). From rest, the response is the linear response to ``f - B g``, a causal
+convolution. So the unknown is the connection-force history ``u(t) = g(d(t), d'(t))`` (T, k), with
+
+    d = d_lin - D * u,     d' = v_lin - V * u,
+
+where ``d_lin``, ``v_lin`` are the connection deformations of the linear structure under ``f`` and
+``D``, ``V`` the convolutions with its connection-to-connection receptance and mobility. Newton's
+method solves ``u - g(d, d') = 0`` for the whole record at once; each Jacobian product is two FFTs,
+solved by GMRES preconditioned with the convolution of the time-averaged linearisation (exact in
+the frequency domain). The linear transfer functions are evaluated on a zero-padded grid in modal
+coordinates, as in :mod:`torchnnm.diagnose.feedback` (a linear convolution, the tail covering the
+decay of the modes), so the response is that of the continuous system to the band-limited
+interpolation of the sampled signals. This exploits the structure the brief asks for: a modal
+linear operator and a low-rank nonlinearity, at the cost of ``O(T log T)`` per Newton product,
+instead of a time-stepping loop of ``T x substeps`` steps.
+
+Linear hypotheses (:class:`~torchnnm.diagnose.candidates.LinearSpring`,
+:class:`~torchnnm.diagnose.candidates.ModalDampingChange`) are folded into ``K`` and ``C``.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.fft
+import scipy.linalg
+import scipy.sparse.linalg
+import torch
+
+from ..elements import AbstractElement, ConnectionElement
+from ..model import StructuralModel
+from .candidates import LinearSpring, ModalDampingChange
+from .feedback import DECAY, MAX_PADDING
+from .measurements import MeasuredRun, band_limit
+
+_DERIVATIVE = {"displacement": 0, "velocity": 1, "acceleration": 2}
+NEWTON_TOLERANCE = 1e-9  # relative norm of u - g(d, d')
+MAX_NEWTON = 15  # beyond this the caller is better served by time stepping (stick-slip at high slopes)
+
+
+class NotConverged(RuntimeError):
+    """Newton's method on the connection-force history did not converge (message says where)."""
+
+
+def supported(model: StructuralModel, elements: Sequence[AbstractElement]) -> bool:
+    """Whether every element (the model's and ``elements``) is a connection element or a linear change."""
+    return all(isinstance(e, (ConnectionElement, ModalDampingChange)) for e in list(model.elements) + list(elements))
+
+
+def _linear_part(model: StructuralModel, elements: Sequence[AbstractElement]) -> tuple[np.ndarray, np.ndarray]:
+    """``K`` and ``C`` (n, n) with the linear changes among ``elements`` folded in."""
+    stiffness = model.stiffness.numpy().copy()
+    damping = model.damping.numpy().copy()
+    for element in elements:
+        if isinstance(element, LinearSpring):
+            b = element.localisation.numpy()
+            stiffness += float(element.k) * np.outer(b, b)
+        elif isinstance(element, ModalDampingChange):
+            coefficient = np.array([2.0 * float(r) * float(w) for r, w in zip(element.ratios, element.omega)])
+            left = element.left.numpy()
+            damping += (left * coefficient) @ left.T
+    return stiffness, damping
+
+
+@dataclass(frozen=True)
+class _Transfer:
+    """Transfer functions of one linear part on one record layout (``n_fft`` padded lines)."""
+
+    n_fft: int
+    omega: np.ndarray  # (F,) [rad/s]
+    inverse_dynamic: np.ndarray  # (F, m, m): modal receptance Dyn(w)^-1, zero on the static line
+    shapes: np.ndarray  # (n, m) mass-normalised
+
+
+def _transfer(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray, n_samples: int, sample_rate: float,
+              band: tuple[float, float]) -> _Transfer:
+    eigenvalues, shapes = scipy.linalg.eigh(stiffness, mass)
+    omega_modes = np.sqrt(np.clip(eigenvalues, 0.0, None))
+    modal_damping = shapes.T @ damping @ shapes
+    freq = omega_modes / (2.0 * np.pi)
+    near = (freq >= 0.95 * band[0]) & (freq <= 1.05 * band[1]) & (omega_modes > 0)
+    rates = np.diag(modal_damping)[near] / 2.0 if near.any() else np.zeros(0)
+    tail = DECAY / rates.min() if rates.size and rates.min() > 0 else np.inf
+    n_fft = int(n_samples + min(np.ceil(tail * sample_rate), MAX_PADDING * n_samples))
+    n_fft = scipy.fft.next_fast_len(n_fft, real=True)
+    omega = 2.0 * np.pi * np.fft.rfftfreq(n_fft, 1.0 / sample_rate)
+    m = len(omega_modes)
+    dynamic = (np.diag(omega_modes**2)[None] - (omega**2)[:, None, None] * np.eye(m)[None]
+               + 1j * omega[:, None, None] * modal_damping[None])
+    dynamic[0] = np.eye(m)
+    inverse_dynamic = np.linalg.inv(dynamic)
+    inverse_dynamic[0] = 0.0  # no static line, like the band-limited measurement
+    return _Transfer(n_fft, omega, inverse_dynamic, shapes)
+
+
+class LocalisedSimulator:
+    """Band-limited channel responses of measured runs, simulated from rest with the recorded force.
+
+    model : linear part ``M, C, K`` and its own connection elements
+    runs : the runs to simulate (their ``excitation`` drives the model; ``channels`` are read out)
+    band : analysis band [Hz] the channels are limited to, like the measurement
+    """
+
+    def __init__(self, model: StructuralModel, runs: Sequence[MeasuredRun], band: tuple[float, float]) -> None:
+        self.model, self.runs, self.band = model, list(runs), band
+        self._cache: dict[tuple, _Transfer] = {}
+        self._motions: dict[tuple, np.ndarray] = {}  # last converged connection motion per run and connection set
+
+    def _get_transfer(self, stiffness: np.ndarray, damping: np.ndarray, run: MeasuredRun) -> _Transfer:
+        key = (stiffness.tobytes(), damping.tobytes(), run.n_samples, run.sample_rate)
+        if key not in self._cache:
+            if len(self._cache) > 8:
+                self._cache.clear()
+            self._cache[key] = _transfer(self.model.mass.numpy(), stiffness, damping, run.n_samples,
+                                         run.sample_rate, self.band)
+        return self._cache[key]
+
+    def simulate(self, elements: Sequence[AbstractElement] = ()) -> list[np.ndarray]:
+        """Band-limited responses ``(n_channels, T)`` per run, with ``elements`` added to the model.
+
+        Raises :class:`NotConverged` when Newton's method fails (the caller may fall back to time
+        stepping) and ``TypeError`` for an element that is neither a connection element nor a
+        linear change.
+        """
+        if not supported(self.model, elements):
+            raise TypeError("the localised simulator takes connection elements and linear changes only")
+        stiffness, damping = _linear_part(self.model, elements)
+        nonlinear = [e for e in list(self.model.elements) + list(elements)
+                     if isinstance(e, ConnectionElement) and not isinstance(e, LinearSpring)]
+        out = []
+        signature = tuple(e.dofs for e in nonlinear)
+        for index, run in enumerate(self.runs):
+            transfer = self._get_transfer(stiffness, damping, run)
+            start = self._motions.get((index, signature))
+            signal, motion = _simulate_run(transfer, run, nonlinear, self.model, self.band, start)
+            if motion is not None:
+                self._motions[(index, signature)] = motion
+            out.append(signal)
+        return out
+
+
+def _readout(transfer: _Transfer, model: StructuralModel, run: MeasuredRun) -> np.ndarray:
+    """(F, C, m): channel response per unit modal force."""
+    rows = np.stack([transfer.shapes[model.dof_index(c.label)] for c in run.channels])  # (C, m)
+    factor = np.stack([(1j * transfer.omega) ** _DERIVATIVE[c.quantity] for c in run.channels], axis=1)  # (F, C)
+    return (rows[None] @ transfer.inverse_dynamic) * factor[..., None]
+
+
+def _law(elements: Sequence[ConnectionElement], d: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Forces ``u`` and derivatives ``du/dd``, ``du/dd'``, each (T, k), of the connection laws."""
+    with torch.enable_grad():
+        d_t = torch.as_tensor(d).clone().requires_grad_(True)
+        v_t = torch.as_tensor(v).clone().requires_grad_(True)
+        forces = torch.stack([e.law(d_t[:, i], v_t[:, i]) for i, e in enumerate(elements)], dim=1)
+        gd, gv = torch.autograd.grad(forces.sum(), (d_t, v_t), allow_unused=True)
+    zeros = np.zeros_like(d)
+    return (forces.detach().numpy(), zeros if gd is None else gd.numpy(), zeros if gv is None else gv.numpy())
+
+
+def _simulate_run(transfer: _Transfer, run: MeasuredRun, elements: Sequence[ConnectionElement],
+                  model: StructuralModel, band: tuple[float, float],
+                  start: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
+    """Band-limited channels (C, T) and the connection motion (T, 2k) (``None`` without elements)."""
+    n_fft, T = transfer.n_fft, run.n_samples
+    readout = _readout(transfer, model, run)  # (F, C, m)
+    modal_force = np.fft.rfft(run.excitation @ transfer.shapes, n=n_fft, axis=0)  # (F, m)
+    channels = (readout @ modal_force[..., None])[..., 0].T  # (C, F)
+    motion = None
+    if elements:
+        b = np.stack([e.localisation.numpy() for e in elements], axis=1)  # (n, k)
+        modal_b = transfer.shapes.T @ b  # (m, k)
+        receptance = transfer.inverse_dynamic @ modal_b  # (F, m, k)
+        gd = modal_b.T[None] @ receptance  # (F, k, k) connection receptance
+        gv = 1j * transfer.omega[:, None, None] * gd
+        lin = (modal_b.T[None] @ (transfer.inverse_dynamic @ modal_force[..., None]))[..., 0]  # (F, k)
+        d_lin = np.fft.irfft(lin, n=n_fft, axis=0)[:T]
+        v_lin = np.fft.irfft(1j * transfer.omega[:, None] * lin, n=n_fft, axis=0)[:T]
+        u, motion = _solve_forces(elements, d_lin, v_lin, gd, gv, n_fft, run.name, start)
+        u_spectrum = np.fft.rfft(u, n=n_fft, axis=0)  # (F, k)
+        channels = channels - (readout @ (modal_b[None] @ u_spectrum[..., None]))[..., 0].T
+    signal = np.fft.irfft(channels, n=n_fft, axis=-1)[:, :T]
+    return band_limit(signal, run.sample_rate, band), motion
+
+
+def _convolve(kernel: np.ndarray, u: np.ndarray, n_fft: int) -> np.ndarray:
+    """Causal convolution of (T, k) histories with a (F, k, k) transfer, truncated to T."""
+    spectrum = np.fft.rfft(u, n=n_fft, axis=0)
+    return np.fft.irfft((kernel @ spectrum[..., None])[..., 0], n=n_fft, axis=0)[: u.shape[0]]
+
+
+def _solve_forces(elements: Sequence[ConnectionElement], d_lin: np.ndarray, v_lin: np.ndarray, gd: np.ndarray,
+                  gv: np.ndarray, n_fft: int, name: str, start: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Connection forces ``u`` (T, k) and motion ``[d, d']`` (T, 2k) of the module docstring's equation.
+
+    Newton-GMRES on the connection motion ``y = [d, d']``: ``y - y_lin + [D; V] * g(y) = 0``. The motion,
+    not the force, is the unknown because stiff laws (a regularised Coulomb slider, a contact beyond
+    its gap) make the force a steep function of the motion: Newton then converges from the linear
+    motion or from ``start`` (the motion of a previous, nearby solution), where on the force it stalled.
+    """
+    T, k = d_lin.shape
+    kernel = np.concatenate([gd, gv], axis=1)  # (F, 2k, k)
+    linear = np.concatenate([d_lin, v_lin], axis=1)
+    y = linear.copy() if start is None or start.shape != linear.shape else start.copy()
+    eye = np.eye(2 * k)[None]
+
+    def residual_of(y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        g, slope_d, slope_v = _law(elements, y[:, :k], y[:, k:])
+        return y - linear + _convolve(kernel, g, n_fft), g, slope_d, slope_v
+
+    residual, g, slope_d, slope_v = residual_of(y)
+    scale = max(float(np.linalg.norm(linear)), 1e-300)
+    for iteration in range(MAX_NEWTON):
+        norm = float(np.linalg.norm(residual))
+        if not np.isfinite(norm):
+            raise NotConverged(f"{name}: the connection motion is not finite at Newton iteration {iteration}")
+        if norm <= NEWTON_TOLERANCE * scale:
+            return g, y
+        slopes = np.concatenate([np.diag(slope_d.mean(axis=0)), np.diag(slope_v.mean(axis=0))], axis=1)  # (k, 2k)
+        inverse = np.linalg.inv(eye + kernel @ slopes[None])
+
+        def jacobian(w: np.ndarray, slope_d: np.ndarray = slope_d, slope_v: np.ndarray = slope_v) -> np.ndarray:
+            w = w.reshape(T, 2 * k)
+            return (w + _convolve(kernel, slope_d * w[:, :k] + slope_v * w[:, k:], n_fft)).reshape(-1)
+
+        def precondition(r: np.ndarray, inverse: np.ndarray = inverse) -> np.ndarray:
+            return _convolve(inverse, r.reshape(T, 2 * k), n_fft).reshape(-1)
+
+        size = T * 2 * k
+        operator = scipy.sparse.linalg.LinearOperator((size, size), matvec=jacobian, dtype=float)
+        preconditioner = scipy.sparse.linalg.LinearOperator((size, size), matvec=precondition, dtype=float)
+        step, _ = scipy.sparse.linalg.gmres(operator, -residual.reshape(-1), M=preconditioner, rtol=1e-6,
+                                            restart=40, maxiter=2)
+        step = step.reshape(T, 2 * k)
+        for _ in range(16):  # backtracking on the residual norm
+            trial = y + step
+            trial_residual, trial_g, trial_d, trial_v = residual_of(trial)
+            trial_norm = float(np.linalg.norm(trial_residual))
+            if np.isfinite(trial_norm) and trial_norm < norm:
+                break
+            step *= 0.5
+        else:
+            raise NotConverged(f"{name}: no Newton step lowers the connection-motion residual "
+                               f"({norm / scale:.2e} relative) at iteration {iteration}")
+        y, residual, g, slope_d, slope_v = trial, trial_residual, trial_g, trial_d, trial_v
+    raise NotConverged(f"{name}: Newton did not converge in {MAX_NEWTON} iterations "
+                       f"(residual {float(np.linalg.norm(residual)) / scale:.2e} relative)")
