@@ -35,6 +35,7 @@ class MeasuredRun:
     force : (T, n) the same, band-limited (the Find stage's and the equation-error screening's force)
     channels : response channels; response : (n_channels, T) band-limited measurement [SI]
     states : ``(x, v, a)`` each (T, n) [m, m/s, m/s^2], or ``None`` when some DOF is unmeasured
+    raw : (n_channels, T) the response channels as recorded (the noise floor is read off them)
     """
 
     name: str
@@ -47,6 +48,7 @@ class MeasuredRun:
     channels: tuple[Channel, ...]
     response: np.ndarray
     states: tuple[np.ndarray, np.ndarray, np.ndarray] | None
+    raw: np.ndarray | None = None
 
     @property
     def n_samples(self) -> int:
@@ -98,8 +100,7 @@ def prepare_runs(
     labels = set(model.dof_labels)
     for run, use in zip(campaign.runs, uses):
         if not isinstance(run.data, TimeHistory):
-            skipped.append(f"{run.file}: {run.kind} run holds FRFs; diagnose compares time histories")
-            continue
+            continue  # FRF runs: torchnnm.diagnose.frf_runs
         record = run.data
         n = model.n_dofs
         force = np.zeros((record.data.shape[1], n))
@@ -124,9 +125,7 @@ def prepare_runs(
         states = _states(model, channels, np.asarray(rows), fs, band)
         amplitude = float(np.sqrt(np.mean(force**2, axis=0)).max())
         runs.append(MeasuredRun(run.file, run.level, amplitude, use, fs, excitation, force, tuple(channels),
-                                response, states))
-    if not runs:
-        raise ValueError(f"campaign {campaign.name!r}: no usable time-history run ({'; '.join(skipped)})")
+                                response, states, np.asarray(rows)))
     return runs, skipped, split
 
 
