@@ -25,6 +25,7 @@ import torch
 from ..elements import AbstractElement
 from ..gvt.integrate import integrate_sampled
 from ..model import StructuralModel
+from .localised import LocalisedSimulator, NotConverged, supported
 from .measurements import MeasuredRun
 
 DTYPE = torch.float64
@@ -178,3 +179,45 @@ def effective_samples(runs: Sequence[MeasuredRun], config: SimulationConfig, row
 def run_gaps(simulated: Sequence[torch.Tensor], runs: Sequence[MeasuredRun], config: SimulationConfig) -> list[float]:
     """The gap of each run alone."""
     return [gap([s], [r], config) for s, r in zip(simulated, runs)]
+
+
+SEGMENT_SECONDS = 1.0
+"""Length of the time windows that group residual rows for the sandwich covariance (:mod:`.fit`)."""
+
+
+def residual_segments(runs: Sequence[MeasuredRun], config: SimulationConfig, offset: int = 0) -> np.ndarray:
+    """Segment id of each row of :func:`weighted_residuals` (a run's ``SEGMENT_SECONDS`` window, all channels)."""
+    parts, next_id = [], offset
+    for run in runs:
+        start = int(round(config.transient * run.sample_rate))
+        window = max(1, int(round(SEGMENT_SECONDS * run.sample_rate)))
+        ids = next_id + np.arange(run.n_samples - start) // window
+        parts.append(np.tile(ids, len(run.channels)))
+        next_id = int(ids.max()) + 1
+    return np.concatenate(parts) if parts else np.zeros(0, dtype=int)
+
+
+class Simulator:
+    """Band-limited responses of ``runs`` on ``model`` with added elements.
+
+    From rest and with connection elements only, the frequency-domain Newton solver of
+    :mod:`torchnnm.diagnose.localised` (no time stepping); otherwise, or where it does not converge,
+    the RK4 of :func:`simulate_runs`. ``fallbacks`` counts the calls that needed RK4.
+    """
+
+    def __init__(self, model: StructuralModel, runs: Sequence[MeasuredRun], config: SimulationConfig) -> None:
+        self.model, self.runs, self.config = model, list(runs), config
+        self.localised = LocalisedSimulator(model, runs, config.band) if config.initial_state == "rest" else None
+        self.fallbacks = 0
+        self.calls = 0
+
+    def __call__(self, elements: Sequence[AbstractElement] = ()) -> list[torch.Tensor]:
+        self.calls += 1
+        if self.localised is not None and supported(self.model, elements):
+            try:
+                return [torch.as_tensor(s) for s in self.localised.simulate(elements)]
+            except NotConverged:
+                self.fallbacks += 1
+        with torch.no_grad():
+            return simulate_runs(with_elements(self.model, elements) if elements else self.model, self.runs,
+                                 self.config)
