@@ -238,12 +238,17 @@ def screen(
     *,
     method: str = "output",
     simulated: Sequence[np.ndarray] | None = None,
+    background: bool = False,
 ) -> Screening:
     """Score every candidate of the library at every location on the estimation ``runs``.
 
     config : how the runs are simulated and compared (band, transient)
     method : ``"output"`` (needs ``simulated``, the nominal model's band-limited responses
         ``(n_channels, T)`` to ``runs``) or ``"equation"``
+    background : also fit each nonlinear candidate together with the linear background. Off by
+        default: with it, a linear error at one connection is absorbed by the background and any
+        nonlinear candidate scores like the linear one (all locations reached the same RSS reduction
+        on independent campaigns), so the location could not be told.
     """
     if any(run.states is None for run in runs):
         raise ValueError("screening needs every model DOF measured in every estimation run")
@@ -279,7 +284,7 @@ def screen(
         background_names.append((LINEAR_DAMPING, None, mode))
     background_coefficients, _ = _fit(background_columns, target)
     p_background = len(background_columns)
-    joint = _Background(background_columns, target)
+    joint = _Background(background_columns, target) if background else None
 
     hypotheses = [Hypothesis(NONE, None, None, None, {}, {}, 0, bic(rss_none, 0), 0.0, False)]
     for column, (kind, location, mode) in zip(background_columns, background_names):
@@ -305,8 +310,10 @@ def screen(
                 column = column_of(elements)
                 p_own = 1 + (shape is not None)
                 alone, rss_alone = _fit([column], target)
-                for with_background, (coefficient, rss) in ((False, (float(alone[0]), rss_alone)),
-                                                            (True, joint.fit(column))):
+                variants = [(False, (float(alone[0]), rss_alone))]
+                if joint is not None:
+                    variants.append((True, joint.fit(column)))
+                for with_background, (coefficient, rss) in variants:
                     p = p_own + (p_background if with_background else 0)
                     candidate = Hypothesis(
                         spec.effect, location, None, spec, {spec.amplitude: coefficient, **extra},

@@ -6,7 +6,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
@@ -14,43 +14,44 @@ from typing import Any, TextIO
 import numpy as np
 import torch
 
-from ..io.campaign import read_campaign
+from ..elements import AbstractElement
+from ..io.campaign import FRF_KINDS, read_campaign
 from ..io.model_file import load_model
+from ..model import StructuralModel
 from .backbone import BackboneConfig, show_backbone
-from .candidates import (
-    LINEAR_DAMPING,
-    LINEAR_STIFFNESS,
-    NONE,
-    LinearSpring,
-    Location,
-    ModalDampingChange,
-    build_elements,
-    connections,
-)
+from .candidates import LINEAR_DAMPING, LINEAR_STIFFNESS, NONE, Location, connections
+from .excitation import noise_gaps, summarise
 from .find import find_discrepancies
-from .fit import FitDiverged, FitResult, fit_parameters
-from .measurements import prepare_runs
+from .fit import FitStatus, fit_parameters
+from .frf_runs import FrfRun, frf_gap, frf_residuals, prepare_frf_runs, screen_frf
+from .measurements import MeasuredRun, prepare_runs, split_uses
 from .report import write_report
 from .screening import METHODS, Hypothesis, choose_method, screen
+from .select import TIE_T, FittedCandidate, factory_of, fit_shortlist, named, paired_t, shortlist
 from .simulate import (
     INITIAL_STATES,
     SimulationConfig,
-    effective_samples,
+    Simulator,
     gap,
+    residual_segments,
     run_gaps,
-    simulate_runs,
+    weighted_residuals,
     with_elements,
 )
 from .update import write_updated_model
 
 GAP_METRIC = "normalised RMS response error over all runs"
+NONE_FACTOR = 2.0
+"""A campaign whose every run the nominal model reproduces to within this factor of the run's noise
+floor has nothing to explain: the answer is ``none``. Beyond it the best explanation is always given."""
 
 
 @dataclass(frozen=True)
 class DiagnoseConfig:
     """Options of :func:`diagnose`.
 
-    band : analysis band [Hz]; default ``(0.5 f_1, 0.45 fs)`` (``f_1`` the lowest model mode)
+    band : analysis band [Hz]; default: the band every run's force excites
+        (:mod:`torchnnm.diagnose.excitation`)
     substeps : RK4 steps per sample; transient : seconds left out at the start of each run
     initial_state : ``"rest"`` (records that start before the excitation) or ``"measured"`` (records
         cut from a longer test: the first reconstructed state on the modes near the band), see
@@ -59,8 +60,12 @@ class DiagnoseConfig:
         (:func:`torchnnm.diagnose.screening.choose_method`)
     locations : candidate locations, each 1 or 2 DOF labels (a connection) or a tuple of such connections
         (a group of identical joints sharing one effect); default every connection of ``K``
-    min_improvement : smallest RSS reduction [-] of the screening residual for an effect to be added
-    max_iterations : Levenberg-Marquardt iterations of the fit
+    min_improvement : smallest RSS reduction [-] of the screening residual for a candidate to be fitted
+    max_iterations : Levenberg-Marquardt iterations of the named effect's final fit
+    shortlist_iterations : iterations of each shortlisted candidate's fit (:mod:`.select`)
+    shortlist_types : how many effect types (best screened first) are fitted
+    linear_background : screen nonlinear candidates also together with linear changes at every
+        connection and mode (for nominal models with distributed linear errors)
     backbone : how the NNM backbone of the affected mode is continued (Show stage)
     """
 
@@ -70,16 +75,21 @@ class DiagnoseConfig:
     initial_state: str = "rest"
     screening: str = "auto"
     locations: tuple[tuple[str, ...], ...] | None = None
-    min_improvement: float = 0.01
+    min_improvement: float = 0.0
     max_iterations: int = 8
+    shortlist_iterations: int = 4
+    shortlist_types: int = 7
+    linear_background: bool = False
     backbone: BackboneConfig = BackboneConfig()
 
     def __post_init__(self) -> None:
         if self.band is not None and not (len(self.band) == 2 and 0 <= self.band[0] < self.band[1]):
             raise ValueError(f"band must be (f_low, f_high) with 0 <= f_low < f_high [Hz], got {self.band!r}")
-        if self.substeps < 1 or self.transient < 0 or self.max_iterations < 1:
-            raise ValueError("substeps and max_iterations must be >= 1 and transient >= 0, got "
-                             f"{self.substeps}, {self.max_iterations}, {self.transient}")
+        if self.substeps < 1 or self.transient < 0 or self.max_iterations < 1 or self.shortlist_iterations < 1 \
+                or self.shortlist_types < 1:
+            raise ValueError("substeps, max_iterations, shortlist_iterations and shortlist_types must be >= 1 and "
+                             f"transient >= 0, got {self.substeps}, {self.max_iterations}, "
+                             f"{self.shortlist_iterations}, {self.shortlist_types}, {self.transient}")
         if not 0 <= self.min_improvement < 1:
             raise ValueError(f"min_improvement must be in [0, 1), got {self.min_improvement}")
         if self.screening not in METHODS + ("auto",) or self.initial_state not in INITIAL_STATES:
@@ -104,30 +114,84 @@ class Progress:
             self.stream.flush()
 
 
-def _factory(model, hypothesis: Hypothesis):
-    """Element factory of the hypothesis, the names of its fitted parameters and their initial values."""
-    n = model.n_dofs
-    if hypothesis.type == LINEAR_STIFFNESS:
-        keys = ["k"]
-        make = lambda p: [LinearSpring(n, member.indices(model), p[0]) for member in hypothesis.location.members]
-    elif hypothesis.type == LINEAR_DAMPING:
-        keys = ["dzeta"]
-        make = lambda p: [ModalDampingChange(model, [hypothesis.mode], [p[0]])]
+FRF_LINES_PER_SEGMENT = 3
+"""Adjacent frequency lines of an FRF run grouped into one segment of the uncertainty and tie tests."""
+
+
+class EstimationResidual:
+    """Weighted residual of the estimation runs (time histories and FRFs stacked) for added elements.
+
+    ``segments`` gives each row's segment (a run's time window over all channels, an FRF run's few
+    adjacent lines over all channels); ``n_pairs`` the (run, channel) pairs, so that
+    ``sqrt(||r||^2 / n_pairs)`` is the gap.
+    """
+
+    def __init__(self, model: StructuralModel, runs: Sequence[MeasuredRun], frf_runs: Sequence[FrfRun],
+                 config: SimulationConfig) -> None:
+        self.model, self.runs, self.frf_runs, self.config = model, list(runs), list(frf_runs), config
+        self.simulator = Simulator(model, runs, config) if runs else None
+        parts = [residual_segments(runs, config)]
+        offset = int(parts[0].max()) + 1 if parts[0].size else 0
+        for run in frf_runs:
+            lines = np.arange(run.n_lines) // FRF_LINES_PER_SEGMENT
+            parts.append(offset + np.tile(np.concatenate([lines, lines]), len(run.channels)))
+            offset = int(parts[-1].max()) + 1
+        self.segments = np.concatenate(parts).astype(int)
+        self.n_pairs = sum(len(r.channels) for r in runs) + sum(len(r.channels) for r in frf_runs)
+
+    def __call__(self, elements: Sequence[AbstractElement]) -> np.ndarray:
+        parts = []
+        if self.simulator is not None:
+            parts.append(weighted_residuals(self.simulator(elements), self.runs, self.config).numpy())
+        if self.frf_runs:
+            parts.append(frf_residuals(self.model, elements, self.frf_runs))
+        return np.concatenate(parts)
+
+    def gap(self, residual: np.ndarray) -> float:
+        return float(np.sqrt(residual @ residual / self.n_pairs))
+
+
+def _effect_entry(model: StructuralModel, candidate: FittedCandidate, values: np.ndarray, sigma: np.ndarray
+                  ) -> tuple[dict[str, Any], list[dict[str, Any]], list[tuple[list[str], float]], np.ndarray | None]:
+    """The report's effect, the [[nonlinearity]] tables, stiffness and damping changes of the updated model."""
+    h = candidate.hypothesis
+    names = (lambda k: h.spec.report_name(k)) if h.spec else (lambda k: k)
+    effect: dict[str, Any] = {"type": h.type, "dofs": h.dofs, "parameters": {}, "uncertainty": {},
+                              "probability": candidate.probability}
+    if len(h.connections) > 1:
+        effect["connections"] = h.connections
+    for key, value, s in zip(candidate.keys, values, sigma):
+        effect["parameters"][names(key)] = float(value)
+        effect["uncertainty"][names(key)] = float(s)
+    for key, value in h.parameters.items():
+        if key not in candidate.keys:
+            effect["parameters"][names(key)] = float(value)
+    effect["fixed"] = dict(h.fixed)
+    tables, stiffness_changes, damping_changes = [], [], None
+    if h.mode is not None:
+        effect["mode"] = h.mode + 1
+    if h.type == LINEAR_STIFFNESS:
+        stiffness_changes = [(labels, float(values[0])) for labels in h.connections]
+    elif h.type == LINEAR_DAMPING:
+        damping_changes = np.zeros(model.n_dofs)
+        damping_changes[h.mode] = float(values[0])
     else:
-        spec = hypothesis.spec
-        keys = [spec.amplitude] + ([spec.shape[0]] if spec.shape is not None and spec.fit_shape else [])
-        constant = {k: v for k, v in hypothesis.parameters.items() if k not in keys}
-        make = lambda p: build_elements(model, spec, hypothesis.location, {**constant, **dict(zip(keys, p))},
-                                        hypothesis.fixed)
-    initial = [hypothesis.parameters[k] for k in keys]
-    return make, keys, initial
+        parameters = {**h.parameters, **dict(zip(candidate.keys, (float(v) for v in values)))}
+        entries = {key: [value] if key == "coefficients" else value for key, value in parameters.items()}
+        tables = [{"type": h.spec.element_type, "dofs": labels, **h.fixed, **entries} for labels in h.connections]
+        effect["element_type"] = h.spec.element_type
+    return effect, tables, stiffness_changes, damping_changes
 
 
-def _significant(fitted_gap: float, nominal_gap: float, n_parameters: int, runs, config: SimulationConfig) -> bool:
-    """Whether the fitted effect lowers the BIC of the response residual on ``runs``: the gap is the RMS
-    of the residual, whose independent samples :func:`effective_samples` counts."""
-    n = effective_samples(runs, config)
-    return n * math.log(fitted_gap**2 / nominal_gap**2) + n_parameters * math.log(n) < 0.0
+def _candidate_entry(c: FittedCandidate, gap_of: Callable[[np.ndarray], float]) -> dict[str, Any]:
+    h = c.hypothesis
+    names = (lambda k: h.spec.report_name(k)) if h.spec else (lambda k: k)
+    return {"type": h.type, "dofs": h.dofs, **({"connections": h.connections} if len(h.connections) > 1 else {}),
+            **({"mode": h.mode + 1} if h.mode is not None else {}),
+            "estimation_gap": gap_of(c.fit.residual), "t_to_best": c.t_to_best, "probability": c.probability,
+            "parameters": {names(k): float(v) for k, v in zip(c.keys, c.fit.values)},
+            "uncertainty": {names(k): float(s) for k, s in zip(c.keys, c.fit.sigma)},
+            "fit_status": c.fit.status.value, "screening_rss_reduction": h.rss_reduction}
 
 
 def diagnose(
@@ -137,159 +201,180 @@ def diagnose(
     config: DiagnoseConfig = DiagnoseConfig(),
     *,
     progress: bool | None = None,
+    overwrite: bool = False,
 ) -> dict[str, Any]:
-    """Run the four stages and write ``report.json``, ``report.md``, ``model_updated.toml`` in ``out_dir``.
+    """Find, name, add, show; write ``report.json``, ``report.md``, ``model_updated.toml`` in ``out_dir``.
 
-    Returns the report (the content of ``report.json``).
+    Every input is read and checked before anything is written; an ``out_dir`` that holds a report
+    already is refused unless ``overwrite``. Returns the report (the content of ``report.json``).
     """
     say = Progress(progress)
     model_path, campaign_path, out = Path(model_path), Path(campaign_path), Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if (out / "report.json").exists() and not overwrite:
+        raise ValueError(f"{out}: holds a diagnosis already (report.json); choose another --out or pass --overwrite")
     started = time.perf_counter()
     model = load_model(model_path)
     campaign = read_campaign(campaign_path, dof_labels=model.dof_labels)
-    fs = min(run.data.sample_rate for run in campaign.runs if hasattr(run.data, "sample_rate"))
-    band = config.band or (0.5 * float(model.linear_modes().freq_hz[0]), 0.45 * fs)
+    uses, split = split_uses(campaign)
+    frf_pairs = [(run, use) for run, use in zip(campaign.runs, uses) if run.kind in FRF_KINDS]
+    frf_runs = prepare_frf_runs(model, [r for r, _ in frf_pairs], [u for _, u in frf_pairs]) if frf_pairs else []
+    has_time = len(frf_pairs) < len(campaign.runs)
+    excitation = None
+    if has_time:
+        rates = {run.data.sample_rate for run in campaign.runs if run.kind not in FRF_KINDS}
+        provisional, _, _ = prepare_runs(model, campaign, (0.0, max(rates) / 2.0))
+        excitation = summarise(model, provisional, config.band)
+        band = excitation.band_hz
+    else:
+        lines = np.concatenate([run.frequency for run in frf_runs])
+        band = config.band or (float(lines.min()), float(lines.max()))
     sim_config = SimulationConfig(tuple(float(b) for b in band), config.substeps, config.transient,
                                   config.initial_state)
-    runs, skipped, split = prepare_runs(model, campaign, sim_config.band)
+    runs, skipped, _ = prepare_runs(model, campaign, sim_config.band) if has_time else ([], [], split)
     estimation = [r for r in runs if r.use == "estimation"]
-    validation = [r for r in runs if r.use == "validation"]
-    if not estimation:
-        raise ValueError(f"{campaign_path}: no estimation run (use keys: {[r.use for r in runs]})")
-    say("setup", f"{len(runs)} runs ({len(estimation)} estimation, {len(validation)} validation; split {split}), "
-                 f"band {band[0]:.3g}-{band[1]:.3g} Hz")
+    estimation_frf = [r for r in frf_runs if r.use == "estimation"]
+    if not estimation and not estimation_frf:
+        raise ValueError(f"{campaign_path}: no estimation run (use keys: {uses})")
+    noise = noise_gaps(runs, [r.raw for r in runs], sim_config.band, excitation.run_bands_hz) if runs else []
+    out.mkdir(parents=True, exist_ok=True)
+    say("setup", f"{len(runs)} time-history and {len(frf_runs)} FRF runs ({split}), band {band[0]:.3g}-{band[1]:.3g} Hz"
+                 + (f"; not observed: modes {[m for m, _, o, _ in excitation.modes if not o]}" if excitation else ""))
 
     # 1. Find
-    with torch.no_grad():
-        before = [s.numpy() for s in simulate_runs(model, runs, sim_config)]
+    simulator = Simulator(model, runs, sim_config) if runs else None
+    before = [s.numpy() for s in simulator()] if simulator else []
     gaps_before = run_gaps([torch.as_tensor(s) for s in before], runs, sim_config)
-    for run, value in zip(runs, gaps_before):
-        say("find", f"{run.name} ({run.level}, {run.use}): gap {value:.4f}")
-    discrepancies, bands = find_discrepancies(model, runs, before, sim_config.band)
-    for summary in bands:
-        say("find", f"mode {summary.mode} band {summary.band_hz[0]:.3g}-{summary.band_hz[1]:.3g} Hz: {summary.kind}")
+    frf_gaps_before = [frf_gap(model, [], [r]) for r in frf_runs]
+    for run, value, floor in zip(runs, gaps_before, noise):
+        say("find", f"{run.name} ({run.level}, {run.use}): gap {value:.4f}"
+                    + (f", noise floor {floor:.4f}" if floor else ""))
+    for run, value in zip(frf_runs, frf_gaps_before):
+        say("find", f"{run.name} ({run.level}, {run.use}): FRF gap {value:.4f}")
+    discrepancies, bands = find_discrepancies(model, runs, before, sim_config.band) if runs else ([], [])
+    at_noise = bool(runs) and not frf_runs and all(f is not None and g <= NONE_FACTOR * f
+                                                    for g, f in zip(gaps_before, noise))
 
     # 2. Name
     locations = ([Location.parse(entry) for entry in config.locations] if config.locations is not None
                  else connections(model))
-    method, method_reason = choose_method(model, config.screening)
-    say("name", f"ranking on the {method} error ({method_reason})")
-    screening = screen(model, estimation, locations, sim_config, method=method,
-                       simulated=[b for b, r in zip(before, runs) if r.use == "estimation"])
-    say("name", "ranking: " + ", ".join(f"{h.type}@{h.location.name if h.location else h.mode} {h.score:.2f}"
-                                         for h in screening.hypotheses[:4]))
-    # A nonlinear effect must answer an amplitude-dependent disagreement: where Find saw none, the
-    # winner is the best linear hypothesis (or none), whatever the nonlinear candidates score.
-    amplitude_dependent = any(summary.kind == "amplitude_dependent" for summary in bands)
-    eligible = [h for h in screening.hypotheses
-                if amplitude_dependent or h.type in (NONE, LINEAR_STIFFNESS, LINEAR_DAMPING)]
-    winner = eligible[0]
-    accepted = winner.type != NONE and winner.rss_reduction >= config.min_improvement
-    decision = ("accepted" if accepted else
-                f"no candidate reduces the {method}-error residual by {config.min_improvement:.0%} or more" if winner.type != NONE
-                else "'none' has the best score")
-    if not amplitude_dependent and winner is not screening.hypotheses[0]:
-        decision += (f" (Find flagged no amplitude-dependent band, so the nonlinear candidates, best "
-                     f"{screening.hypotheses[0].type}, were not eligible)")
-
+    if estimation and all(r.states is not None for r in estimation):
+        method, method_reason = choose_method(model, config.screening)
+        screened = screen(model, estimation, locations, sim_config, method=method, background=config.linear_background,
+                          simulated=[b for b, r in zip(before, runs) if r.use == "estimation"])
+        hypotheses, localisation = screened.hypotheses, screened.localisation
+    elif estimation_frf:
+        method, method_reason = "frf", "first-harmonic FRF residual of the stepped-sine runs"
+        hypotheses, localisation = screen_frf(model, estimation_frf, locations), []
+    else:
+        raise ValueError(f"{campaign_path}: the estimation runs measure only some DOFs and there are more modes "
+                         "in the band than sensors, so the motion at the connections cannot be reconstructed")
+    say("name", f"screened on the {method} error ({method_reason}): "
+                + ", ".join(f"{h.type}@{h.location.name if h.location else h.mode}" for h in hypotheses[:4]))
+    residual_of = EstimationResidual(model, estimation, estimation_frf, sim_config)
+    none_residual = residual_of([])
+    fitted: list[FittedCandidate] = []
+    if not at_noise:
+        pool = [h for h in hypotheses if h.type == NONE or h.rss_reduction >= config.min_improvement]
+        fitted = fit_shortlist(
+            model, shortlist(pool, max_types=config.shortlist_types), residual_of, n_pairs=residual_of.n_pairs,
+            segments=residual_of.segments, max_iterations=config.shortlist_iterations,
+            on_fit=lambda h, f: say("name", f"fitted {h.type}@{h.location.name if h.location else h.mode}: "
+                                            f"estimation gap {f.gaps[-1] if f.gaps else float('nan'):.4f} ({f.status.value})"))
     # 3. Add
-    effect: dict[str, Any] = {"type": NONE, "dofs": [], "parameters": {}, "uncertainty": {},
-                              "score": float(next(h.score for h in screening.hypotheses if h.type == NONE))}
-    updated = model
-    fit: FitResult | None = None
-    element_tables: list[dict[str, Any]] = []
-    stiffness_changes: list[tuple[list[str], float]] = []
-    damping_changes = None
-    if accepted:
-        # The linear background only guards the naming against linear model errors: its equation-error
-        # estimate trades off against the effect at the same connection, so it is reported, not applied.
-        base = model
-        factory, keys, initial = _factory(base, winner)
-        say("add", f"fitting {winner.type} at {winner.dofs or winner.mode}: {dict(zip(keys, initial))}")
-        try:
-            fit = fit_parameters(base, factory, initial, estimation, sim_config, max_iterations=config.max_iterations,
-                                 on_iteration=lambda i, g: say("add", f"iteration {i}: estimation gap {g:.4f}"))
-        except FitDiverged as error:
-            fit, accepted, decision = None, False, f"the {winner.type} fit could not start: {error}"
-        nominal_gap = gap([torch.as_tensor(b) for b, r in zip(before, runs) if r.use == "estimation"], estimation,
-                          sim_config)
-        if fit is not None and not _significant(fit.gaps[-1], nominal_gap, len(keys), estimation, sim_config):
-            accepted = False
-            decision = (f"the fitted {winner.type} does not lower the estimation gap significantly "
-                        f"({fit.gaps[-1]:.4f} against {nominal_gap:.4f} without it; BIC of the response residual)")
-    if accepted:
-        values = [torch.tensor(v, dtype=torch.float64) for v in fit.values]
-        updated = with_elements(base, factory(values))
-        names = (lambda k: winner.spec.report_name(k)) if winner.spec else (lambda k: k)
-        effect = {"type": winner.type, "dofs": winner.dofs, "parameters": {}, "uncertainty": {}, "score": winner.score}
-        if len(winner.connections) > 1:
-            effect["connections"] = winner.connections
-        for key, value, sigma in zip(keys, fit.values, fit.sigma):
-            effect["parameters"][names(key)] = float(value)
-            effect["uncertainty"][names(key)] = float(sigma)
-        for key, value in winner.parameters.items():
-            if key not in keys:
-                effect["parameters"][names(key)] = float(value)
-        effect["fixed"] = {k: v for k, v in winner.fixed.items()}
-        if winner.mode is not None:
-            effect["mode"] = winner.mode + 1
-        if winner.with_background:
-            effect["linear_background_equation_error"] = screening.background
-        if winner.type == LINEAR_STIFFNESS:
-            stiffness_changes += [(labels, float(fit.values[0])) for labels in winner.connections]
-        elif winner.type == LINEAR_DAMPING:
-            changes = np.zeros(model.n_dofs) if damping_changes is None else damping_changes.copy()
-            changes[winner.mode] += float(fit.values[0])
-            damping_changes = changes
+    effect: dict[str, Any] = {"type": NONE, "dofs": [], "parameters": {}, "uncertainty": {}}
+    added: list[AbstractElement] = []
+    tables, stiffness_changes, damping_changes = [], [], None
+    ties: list[FittedCandidate] = []
+    final = None
+    if at_noise:
+        decision = (f"the nominal model reproduces every run to within {NONE_FACTOR:g} x its noise floor: "
+                    "there is nothing to explain")
+    elif not fitted:
+        decision = "no candidate could be fitted (every simulation diverged); the gap is left unexplained"
+    else:
+        choice, ties = named(fitted)
+        t_none = paired_t(none_residual, choice.fit.residual, residual_of.segments)
+        if not noise or any(f is None for f in noise):
+            significant = t_none >= 3.0
         else:
-            parameters = {**winner.parameters, **dict(zip(keys, (float(v) for v in fit.values)))}
-            values = {key: [value] if key == "coefficients" else value for key, value in parameters.items()}
-            element_tables = [{"type": winner.spec.element_type, "dofs": labels, **winner.fixed, **values}
-                              for labels in winner.connections]
-            effect["element_type"] = winner.spec.element_type
+            significant = True  # the gap is above the noise floor: the best explanation is always given
+        if not significant:
+            decision = (f"the best candidate, {choice.hypothesis.type}, does not lower the estimation gap "
+                        f"significantly (paired test over segments: {t_none:.1f} standard errors < 3)")
+        else:
+            factory, keys, _ = factory_of(model, choice.hypothesis)
+
+            def residual(values: np.ndarray) -> np.ndarray:
+                return residual_of(factory([torch.tensor(float(v), dtype=torch.float64) for v in values]))
+
+            final = fit_parameters(residual, choice.fit.values, n_pairs=residual_of.n_pairs,
+                                   segments=residual_of.segments, max_iterations=config.max_iterations,
+                                   on_iteration=lambda i, g: say("add", f"iteration {i}: estimation gap {g:.4f}"))
+            if final.status == FitStatus.DIVERGED or final.cost > choice.fit.cost:
+                final = choice.fit
+            added = factory([torch.tensor(float(v), dtype=torch.float64) for v in final.values])
+            effect, tables, stiffness_changes, damping_changes = _effect_entry(model, choice, final.values, final.sigma)
+            tie_note = ("" if len(ties) == 1 else
+                        f"; tied within {TIE_T:g} standard errors with " + ", ".join(
+                            f"{c.hypothesis.type}@{c.hypothesis.location.name if c.hypothesis.location else c.hypothesis.mode}"
+                            f" (p {c.probability:.2f})" for c in ties if c is not choice)
+                        + " (the fewest-parameter one is named)")
+            decision = (f"accepted: {choice.hypothesis.type} has the lowest estimation gap of the fitted candidates "
+                        f"(probability {choice.probability:.2f}; 'none' is {t_none:.1f} standard errors worse){tie_note}")
+    say("add", decision)
     comment = (f"Updated by torchnnm diagnose from {model_path.name} and {campaign_path.name}.\n"
                f"Effect: {effect['type']} at {effect.get('connections', effect['dofs'])} ({decision}).")
-    write_updated_model(model_path, out / "model_updated.toml", model, elements=element_tables,
+    write_updated_model(model_path, out / "model_updated.toml", model, elements=tables,
                         stiffness_changes=stiffness_changes, damping_changes=damping_changes, comment=comment)
+    updated = with_elements(model, added) if added else model
 
     # 4. Show
-    with torch.no_grad():
-        after = [s.numpy() for s in simulate_runs(updated, runs, sim_config)] if accepted else before
+    after = [s.numpy() for s in simulator(added)] if simulator and added else before
     gaps_after = run_gaps([torch.as_tensor(s) for s in after], runs, sim_config)
+    frf_gaps_after = [frf_gap(model, added, [r]) for r in frf_runs] if added else frf_gaps_before
     for run, b, a in zip(runs, gaps_before, gaps_after):
         say("show", f"{run.name} ({run.use}): gap {b:.4f} -> {a:.4f}")
-    after_discrepancies, _ = find_discrepancies(updated, runs, after, sim_config.band) if accepted else (discrepancies, None)
+    after_discrepancies = find_discrepancies(model, runs, after, sim_config.band)[0] if added and runs else discrepancies
 
-    def subset_gap(values: Sequence[np.ndarray], use: str) -> float:
-        chosen = [(torch.as_tensor(v), r) for v, r in zip(values, runs) if r.use == use]
-        return gap([v for v, _ in chosen], [r for _, r in chosen], sim_config) if chosen else float("nan")
+    def subset_gap(time_gaps: Sequence[float], frf_gaps: Sequence[float], use: str | None) -> float:
+        rows = [(g, len(r.channels)) for g, r in zip(time_gaps, runs) if use is None or r.use == use]
+        rows += [(g, len(r.channels)) for g, r in zip(frf_gaps, frf_runs) if use is None or r.use == use]
+        pairs = sum(n for _, n in rows)
+        return float(np.sqrt(sum(g * g * n for g, n in rows) / pairs)) if pairs else float("nan")
 
-    all_before = gap([torch.as_tensor(v) for v in before], runs, sim_config)
-    all_after = gap([torch.as_tensor(v) for v in after], runs, sim_config)
+    run_entries = [{"run": r.name, "level": r.level, "use": r.use, "kind": "time_history", "gap_before": b,
+                    "gap_after": a, "noise_floor": f} for r, b, a, f in zip(runs, gaps_before, gaps_after, noise)]
+    run_entries += [{"run": r.name, "level": r.level, "use": r.use, "kind": "frf", "gap_before": b, "gap_after": a,
+                     "noise_floor": None} for r, b, a in zip(frf_runs, frf_gaps_before, frf_gaps_after)]
+    floors = [f for f in noise if f is not None]
     report = {
         "discrepancies": [{k: v for k, v in d.items() if k != "amplitude"} for d in discrepancies],
         "effect": effect,
+        "ties": [_candidate_entry(c, residual_of.gap) for c in ties],
+        "fitted_candidates": [_candidate_entry(c, residual_of.gap) for c in fitted],
         "candidates": [
             {"type": h.type, "dofs": h.dofs, **({"connections": h.connections} if len(h.connections) > 1 else {}),
-             "score": h.score, "bic": h.bic, "delta_bic": h.bic - winner.bic,
+             "score": h.score, "bic": h.bic, "delta_bic": h.bic - hypotheses[0].bic,
              "rss_reduction": h.rss_reduction, "with_linear_background": h.with_background,
              "parameters": {(h.spec.report_name(k) if h.spec else k): v for k, v in h.parameters.items()},
              **({"mode": h.mode + 1} if h.mode is not None else {})}
-            for h in screening.hypotheses
+            for h in hypotheses
         ],
-        "gap_before": all_before,
-        "gap_after": all_after,
+        "gap_before": subset_gap(gaps_before, frf_gaps_before, None),
+        "gap_after": subset_gap(gaps_after, frf_gaps_after, None),
         "gap_metric": GAP_METRIC,
-        "validation": {"gap_before": subset_gap(before, "validation"), "gap_after": subset_gap(after, "validation")},
-        "estimation": {"gap_before": subset_gap(before, "estimation"), "gap_after": subset_gap(after, "estimation")},
-        "runs": [{"run": r.name, "level": r.level, "use": r.use, "gap_before": b, "gap_after": a}
-                 for r, b, a in zip(runs, gaps_before, gaps_after)],
+        "noise_floor": float(np.sqrt(np.mean(np.square(floors)))) if floors else None,
+        "validation": {"gap_before": subset_gap(gaps_before, frf_gaps_before, "validation"),
+                       "gap_after": subset_gap(gaps_after, frf_gaps_after, "validation")},
+        "estimation": {"gap_before": subset_gap(gaps_before, frf_gaps_before, "estimation"),
+                       "gap_after": subset_gap(gaps_after, frf_gaps_after, "estimation")},
+        "runs": run_entries,
+        "excitation": excitation.as_dict() if excitation else None,
         "bands": [{"band_hz": list(s.band_hz), "mode": s.mode, "kind": s.kind, "sensor": s.sensor,
                    "freq_shift_trend_per_log_amplitude": s.frequency_trend,
                    "damping_trend_per_log_amplitude": s.damping_trend} for s in bands],
         "discrepancies_after": [{k: v for k, v in d.items() if k != "amplitude"} for d in after_discrepancies],
-        "localisation": screening.localisation,
+        "localisation": localisation,
         "decision": decision,
         "split": split,
         "skipped_runs": skipped,
@@ -297,17 +382,21 @@ def diagnose(
         "initial_state": sim_config.initial_state,
         "screening": method,
         "screening_reason": method_reason,
-        "fit": None if fit is None else {"status": fit.status, "message": fit.message, "iterations": fit.iterations,
-                                         "estimation_gap_per_iteration": fit.gaps,
-                                         "method": "Levenberg-Marquardt, forward-difference Jacobian through RK4; "
-                                                   "Gauss-Newton covariance"},
+        "fit": None if final is None else {
+            "status": final.status.value, "message": final.message, "iterations": final.iterations,
+            "estimation_gap_per_iteration": final.gaps,
+            "method": "Levenberg-Marquardt, forward-difference Jacobian through the simulation; batch-means "
+                      f"sandwich covariance over {int(residual_of.segments.max()) + 1} segments"},
+        "simulation": {"calls": residual_of.simulator.calls if residual_of.simulator else 0,
+                       "time_stepping_fallbacks": residual_of.simulator.fallbacks if residual_of.simulator else 0},
         "model": str(model_path), "campaign": str(campaign_path),
         "seconds": time.perf_counter() - started,
     }
-    report["backbone"] = show_backbone(model, updated, effect, report["bands"], discrepancies, runs, config.backbone)
+    report["backbone"] = (show_backbone(model, updated, effect, report["bands"], discrepancies, runs, config.backbone)
+                          if runs else {"status": "skipped", "note": "no time-history run to measure amplitudes on"})
     say("show", f"backbone: {report['backbone']['status']} ({report['backbone']['note']})")
     write_report(out, report, runs, before, after, model, updated)
     report["seconds"] = time.perf_counter() - started
     (out / "report.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
-    say("show", f"gap {all_before:.4f} -> {all_after:.4f}; report in {out}")
+    say("show", f"gap {report['gap_before']:.4f} -> {report['gap_after']:.4f}; report in {out}")
     return report
