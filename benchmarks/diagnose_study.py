@@ -1,105 +1,220 @@
-"""Many-seed hidden-effect study of ``torchnnm diagnose``: confusion matrix and rates.
+"""Score ``torchnnm diagnose`` on the independent hidden-effect test bed (``benchmarks/hidden_effects.py``).
 
-For every hidden type of :data:`torchnnm.diagnose.synthetic.HIDDEN_TYPES` and ``--seeds`` seeds
-(odd seeds with 2 % random spring errors in the nominal model), a case is drawn, diagnosed and
-scored: type right, location right (connection, or mode for a damping error), relative error of
-the fitted amplitude parameter, validation gap shrunk. A hidden ``none`` with linear errors has the
-nominal model's own spring errors as its only discrepancy: naming ``none`` or a linear error type
-(at any location, the errors are spread over every spring) is right there, a nonlinear type wrong.
+Campaigns are generated (or reused from ``--cache``) by a simulator that shares no code with torchnnm.
+Each one is copied without ``truth.json`` into a neutral work folder (``case_000``, ...), diagnosed,
+and scored against its truth:
 
-Usage: ``python benchmarks/diagnose_study.py [--seeds 3] [--out DIR]`` (about a minute per case
-on 2 loaded cores).
+- type right: ``effect.type`` equals the truth's type;
+- location right: ``set(effect.dofs) == set(truth.dofs)`` (for ``linear_damping_error``: the report's
+  1-based ``effect.mode`` equals the truth's; not checked for ``none``);
+- validation gap at least halved (hidden effects only): ``validation.gap_after <= 0.5 gap_before``;
+- ``none`` answered for a hidden effect (count) and on ``none`` cases (rate);
+- 2-sigma coverage of the true parameters where the report's parameter means the same thing as the
+  truth's (``truth.comparable``), when the type is right;
+- median diagnose seconds.
+
+``--practice DIR`` scores the seven practice campaigns the same way.
+
+Usage::
+
+    python benchmarks/diagnose_study.py [--cache runs/testbed] [--structures chain,grid] [--types ...]
+        [--seeds 5] [--jobs 2] [--quick] [--practice DIR] [--summary FILE]
 """
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
+import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
-import numpy as np
-import torch
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from torchnnm.diagnose import diagnose
-from torchnnm.diagnose.synthetic import HIDDEN_TYPES, draw_case
+import hidden_effects  # noqa: E402  (the generator: no torchnnm inside)
 
-TRUTH_KEY = {"cubic_stiffness": ("k3", "k3"), "quadratic_stiffness": ("coefficients", "k2"),
-             "clearance": ("stiffness", "stiffness"), "friction": ("force", "force"),
-             "nonlinear_damping": ("c", "c"), "linear_stiffness_error": ("k", "k"),
-             "linear_damping_error": ("dzeta", "dzeta")}
-LINEAR_ANSWERS = ("none", "linear_stiffness_error", "linear_damping_error")
+TYPES = hidden_effects.TYPES
+COVERAGE_SIGMAS = 2.0
 
 
-def run_study(folder: Path, seeds_per_type: int = 3, types: tuple[str, ...] = HIDDEN_TYPES) -> dict:
-    """Diagnose every (type, seed) case under ``folder``; returns the confusion matrix and rates."""
-    confusion = {t: {} for t in types}
-    cases = []
-    for t_index, kind in enumerate(types):
-        for s in range(seeds_per_type):
-            seed = 100 * t_index + s
-            began = time.perf_counter()
-            case = draw_case(folder / f"{kind}_{seed}", seed, effect=kind, linear_error=0.02 if s % 2 else 0.0)
-            report = diagnose(case.model_path, case.campaign_path, folder / f"{kind}_{seed}" / "out", progress=False)
-            named = report["effect"]["type"]
-            confusion[kind][named] = confusion[kind].get(named, 0) + 1
-            linear_only = kind == "none" and s % 2 == 1
-            type_ok = named in LINEAR_ANSWERS if linear_only else named == kind
-            if linear_only:
-                location_ok = type_ok
-            elif kind == "linear_damping_error":
-                location_ok = named == kind and report["effect"].get("mode") == case.truth.mode + 1
-            else:
-                location_ok = sorted(report["effect"]["dofs"]) == sorted(case.truth.dofs)
-            error = None
-            if named == kind and kind in TRUTH_KEY:
-                spec_key, report_key = TRUTH_KEY[kind]
-                truth = case.truth.parameters[spec_key]
-                truth = truth[0] if isinstance(truth, list) else truth
-                error = abs(report["effect"]["parameters"][report_key] / truth - 1.0)
-            val = report["validation"]
-            if kind != "none":
-                shrink = val["gap_after"] < val["gap_before"]
-            else:
-                shrink = type_ok and val["gap_after"] <= val["gap_before"]
-            cases.append({"type": kind, "seed": seed, "linear_error": bool(s % 2), "named": named,
-                          "type_ok": bool(type_ok), "location_ok": bool(location_ok), "parameter_error": error,
-                          "validation_before": val["gap_before"], "validation_after": val["gap_after"],
-                          "validation_shrinks": bool(shrink), "seconds": time.perf_counter() - began})
-            print(f"{kind:24s} seed {seed:4d} lin.err {bool(s % 2)!s:5s} -> {named:24s} loc {location_ok!s:5s} "
-                  f"param err {error if error is None else round(error, 4)!s:8s} val gap {val['gap_before']:.3f} -> "
-                  f"{val['gap_after']:.3f}  {cases[-1]['seconds']:.0f} s", flush=True)
-    n = len(cases)
-    errors = [c["parameter_error"] for c in cases if c["parameter_error"] is not None]
+def copy_without_truth(source: Path, target: Path) -> None:
+    """Copy a campaign folder as a user would hold it: every file but ``truth.json``."""
+    shutil.rmtree(target, ignore_errors=True)
+    target.mkdir(parents=True)
+    for item in source.iterdir():
+        if item.is_file() and item.name != "truth.json" and not item.name.startswith("selfcheck"):
+            shutil.copy2(item, target / item.name)
+
+
+def practice_comparable(truth: dict[str, Any]) -> dict[str, float]:
+    """Report parameters of the practice set's truths that mean the same as the tool's."""
+    p = truth.get("parameters", {})
+    if truth["type"] == "cubic_stiffness" and "k3" in p and "k5" not in p:
+        return {"k3": float(p["k3"])}
+    if truth["type"] == "nonlinear_damping" and "c2" in p:
+        return {"c": float(p["c2"])}
+    if truth["type"] == "linear_stiffness_error" and "k_true" in p:
+        return {"k": float(p["k_true"]) - float(p["k_nominal"])}
+    return {}
+
+
+def score_case(truth: dict[str, Any], report: dict[str, Any], comparable: dict[str, float]) -> dict[str, Any]:
+    """One row of the study: the truth, the answer and each criterion (``None`` where not applicable)."""
+    effect = report["effect"]
+    kind, named = truth["type"], effect["type"]
+    if kind == "none":
+        location_ok = None
+    elif kind == "linear_damping_error":
+        location_ok = named == kind and effect.get("mode") == truth.get("mode")
+    else:
+        location_ok = set(effect.get("dofs", [])) == set(truth["dofs"])
+    validation = report["validation"]
+    halved = None if kind == "none" else bool(validation["gap_after"] <= 0.5 * validation["gap_before"])
+    coverage = {}
+    if named == kind:
+        for key, value in comparable.items():
+            estimate, sigma = effect["parameters"].get(key), effect.get("uncertainty", {}).get(key)
+            if estimate is not None and sigma is not None and sigma == sigma:
+                coverage[key] = {"true": value, "estimate": estimate, "sigma": sigma,
+                                 "covered": bool(abs(estimate - value) <= COVERAGE_SIGMAS * sigma)}
+    return {"type": kind, "named": named, "type_ok": named == kind, "location_ok": location_ok,
+            "truth_dofs": truth.get("dofs", []), "named_dofs": effect.get("dofs", []),
+            "truth_mode": truth.get("mode"), "named_mode": effect.get("mode"),
+            "validation_halved": halved, "validation_before": validation["gap_before"],
+            "validation_after": validation["gap_after"], "gap_before": report["gap_before"],
+            "gap_after": report["gap_after"], "coverage": coverage, "seconds": report.get("seconds")}
+
+
+def diagnose_folders(folders: list[Path], work: Path, comparable_of=None) -> list[dict[str, Any]]:  # noqa: ANN001
+    """Diagnose each campaign folder (a copy without truth) in turn and score it."""
+    from torchnnm.diagnose import diagnose
+
+    rows = []
+    for number, folder in enumerate(folders):
+        truth = json.loads((folder / "truth.json").read_text())
+        case = work / f"case_{number:03d}"
+        copy_without_truth(folder, case)
+        began = time.perf_counter()
+        try:
+            report = diagnose(case / "nominal.toml", case / "campaign.toml", case / "out", progress=False)
+        except Exception as error:  # a crash is a result of the study, not the end of it
+            rows.append({"case": folder.name, "type": truth["type"], "named": "error", "error": repr(error),
+                         "type_ok": False, "location_ok": None if truth["type"] == "none" else False,
+                         "validation_halved": None if truth["type"] == "none" else False, "coverage": {},
+                         "seconds": time.perf_counter() - began})
+            print(f"{folder.name:42s} ERROR {error!r}", flush=True)
+            continue
+        comparable = comparable_of(truth) if comparable_of else truth.get("comparable", {})
+        row = {"case": folder.name, "work": str(case), **score_case(truth, report, comparable)}
+        if row["seconds"] is None:
+            row["seconds"] = time.perf_counter() - began
+        rows.append(row)
+        where = row["named_dofs"] or (f"mode {row['named_mode']}" if row["named_mode"] else "-")
+        print(f"{folder.name:42s} -> {row['named']:24s} {str(where):24s} type {row['type_ok']!s:5s} "
+              f"loc {row['location_ok']!s:5s} val {row['validation_before']:.3f}->{row['validation_after']:.3f} "
+              f"{row['seconds']:.0f} s", flush=True)
+    return rows
+
+
+def _rate(values: list[bool]) -> float | None:
+    return sum(values) / len(values) if values else None
+
+
+def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Confusion matrix (rows truth, columns answer) and the rates of the module docstring."""
+    answers = list(TYPES) + sorted({r["named"] for r in rows} - set(TYPES))
+    confusion = {t: {a: 0 for a in answers} for t in TYPES}
+    for r in rows:
+        confusion.setdefault(r["type"], {a: 0 for a in answers})[r["named"]] += 1
+    hidden = [r for r in rows if r["type"] != "none"]
+    nones = [r for r in rows if r["type"] == "none"]
+    covered = [c["covered"] for r in rows for c in r["coverage"].values()]
+    seconds = [r["seconds"] for r in rows if r.get("seconds") is not None]
     return {
-        "confusion": confusion,
-        "counts": {t: seeds_per_type for t in types},
-        "type_rate": sum(c["type_ok"] for c in cases) / n,
-        "location_rate": sum(c["location_ok"] for c in cases) / n,
-        "validation_shrink_rate": sum(c["validation_shrinks"] for c in cases) / n,
-        "median_parameter_error": float(np.median(errors)) if errors else float("nan"),
-        "cases": cases,
+        "cases": len(rows), "answers": answers, "confusion": confusion,
+        "type_rate": _rate([r["type_ok"] for r in rows]),
+        "location_rate": _rate([r["location_ok"] for r in hidden if r["location_ok"] is not None]),
+        "validation_halved_rate": _rate([r["validation_halved"] for r in hidden]),
+        "none_for_hidden_effect": sum(r["named"] == "none" for r in hidden),
+        "hidden_effect_cases": len(hidden),
+        "none_on_none_rate": _rate([r["named"] == "none" for r in nones]),
+        "coverage_2sigma": _rate(covered), "coverage_count": len(covered),
+        "median_seconds": statistics.median(seconds) if seconds else None,
+        "rows": rows,
     }
 
 
-def main() -> None:
+def print_summary(title: str, summary: dict[str, Any]) -> None:
+    answers = summary["answers"]
+    print(f"\n== {title}: {summary['cases']} cases; confusion matrix (rows: truth, columns: answer)")
+    print(" " * 24 + "".join(f"{a[:11]:>12s}" for a in answers))
+    for t, row in summary["confusion"].items():
+        if sum(row.values()):
+            print(f"{t:24s}" + "".join(f"{row.get(a, 0):12d}" for a in answers))
+
+    def fmt(value: float | None) -> str:
+        return "n/a" if value is None else f"{value:.3f}"
+
+    print(f"type rate {fmt(summary['type_rate'])}; location rate {fmt(summary['location_rate'])}; "
+          f"validation gap halved {fmt(summary['validation_halved_rate'])} (hidden effects)")
+    print(f"'none' for a hidden effect: {summary['none_for_hidden_effect']} of {summary['hidden_effect_cases']}; "
+          f"'none' on none cases: {fmt(summary['none_on_none_rate'])}")
+    print(f"2-sigma coverage of comparable true parameters: {fmt(summary['coverage_2sigma'])} "
+          f"({summary['coverage_count']} parameters); median diagnose time {fmt(summary['median_seconds'])} s")
+
+
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=3)
-    parser.add_argument("--out", type=Path, default=None)
-    parser.add_argument("--types", nargs="*", default=list(HIDDEN_TYPES))
-    args = parser.parse_args()
+    parser.add_argument("--cache", type=Path, default=Path("runs/testbed"))
+    parser.add_argument("--work", type=Path, default=None, help="work folder (default: a temporary folder)")
+    parser.add_argument("--structures", default="chain,grid")
+    parser.add_argument("--types", default=",".join(TYPES))
+    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--jobs", type=int, default=1, help="generation processes (diagnose runs serially)")
+    parser.add_argument("--quick", action="store_true",
+                        help="seed 0 of every type, on the chain (even type index) or the grid (odd)")
+    parser.add_argument("--practice", type=Path, default=None, help="also score the practice campaigns of DIR")
+    parser.add_argument("--summary", type=Path, default=None, help="JSON summary (default: CACHE/summary.json)")
+    args = parser.parse_args(argv)
+    import torch
+
     torch.set_num_threads(1)
-    folder = args.out or Path(tempfile.mkdtemp(prefix="diagnose_study_"))
-    study = run_study(folder, args.seeds, tuple(args.types))
-    names = list(args.types)
-    print("\nconfusion matrix (rows: hidden, columns: named)")
-    print(" " * 24 + "".join(f"{n[:10]:>11s}" for n in names))
-    for t in names:
-        print(f"{t:24s}" + "".join(f"{study['confusion'][t].get(n, 0):11d}" for n in names))
-    for key in ("type_rate", "location_rate", "validation_shrink_rate", "median_parameter_error"):
-        print(f"{key}: {study[key]:.3f}")
-    (folder / "study.json").write_text(json.dumps(study, indent=2, default=float))
-    print(f"details: {folder / 'study.json'}")
+    types = args.types.split(",")
+    structures = args.structures.split(",")
+    if args.quick:
+        todo = [hidden_effects.draw_spec(structures[k % len(structures)], t, 0) for k, t in enumerate(types)]
+    else:
+        todo = hidden_effects.specs(structures, types, args.seeds)
+    began = time.perf_counter()
+    args.cache.mkdir(parents=True, exist_ok=True)
+    missing = [s for s in todo if not hidden_effects.is_complete(args.cache / s.folder_name)]
+    if missing:
+        print(f"generating {len(missing)} campaigns into {args.cache} ...", flush=True)
+        for spec in missing if args.jobs <= 1 else []:
+            hidden_effects.generate(spec, args.cache)
+        if args.jobs > 1:
+            import multiprocessing
+
+            with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
+                list(pool.imap_unordered(hidden_effects._generate_one, [(s, args.cache) for s in missing]))
+    generation_seconds = time.perf_counter() - began
+    work = args.work or Path(tempfile.mkdtemp(prefix="diagnose_study_"))
+    results: dict[str, Any] = {"generation_seconds": generation_seconds, "work": str(work)}
+    rows = diagnose_folders([args.cache / s.folder_name for s in todo], work / "testbed")
+    results["testbed"] = summarise(rows)
+    print_summary("test bed", results["testbed"])
+    if args.practice is not None:
+        folders = sorted(p for p in args.practice.iterdir() if (p / "truth.json").is_file())
+        rows = diagnose_folders(folders, work / "practice", comparable_of=practice_comparable)
+        results["practice"] = summarise(rows)
+        print_summary("practice", results["practice"])
+    summary = args.summary or args.cache / "summary.json"
+    summary.parent.mkdir(parents=True, exist_ok=True)
+    summary.write_text(json.dumps(results, indent=1, default=float))
+    print(f"\nsummary: {summary}")
 
 
 if __name__ == "__main__":
