@@ -1,168 +1,142 @@
-"""Model-discrepancy workflow on hidden-effect cases (torchnnm.diagnose).
+"""Components of the model-discrepancy workflow (torchnnm.diagnose) against independent references.
 
-A seeded generator hides one effect in a truth model, simulates a noisy campaign and hands only
-the nominal model and the campaign to ``diagnose``; the tests check the named type and location
-against the hidden truth, the fitted parameter against the true one, and the gap on validation
-runs. The many-seed confusion-matrix study is marked slow (benchmarks/diagnose_study.py prints it).
+The workflow itself is judged on campaigns it did not make: the independent test bed
+(tests/test_diagnose_testbed.py, benchmarks/hidden_effects.py) and the practice campaigns of an
+independent simulator (tests/test_diagnose_practice.py). Here: the frequency-domain simulator of
+localised nonlinearities against scipy's DOP853, the excitation and noise-floor analysis against
+signals with a known spectrum, the sandwich covariance against the spread of repeated fits, and the
+input checks.
 """
 from __future__ import annotations
 
-import argparse
-import json
 import math
 
 import numpy as np
 import pytest
-import scipy.linalg
+import scipy.integrate
+import scipy.signal
 import torch
 
 from torchnnm.diagnose import EFFECT_TYPES, DiagnoseConfig, candidate_specs, diagnose
-from torchnnm.diagnose.command import add_parser, parse_location, run
-from torchnnm.diagnose.fit import _evaluate
-from torchnnm.diagnose.measurements import band_limit, prepare_runs, split_uses
-from torchnnm.diagnose.simulate import SimulationConfig, simulate_runs, weighted_residuals, with_elements
 from torchnnm.diagnose.candidates import Location, build_elements
-from torchnnm.diagnose.synthetic import LABELS, MASSES, SPRINGS, draw_case, stiffness_matrix
-from torchnnm.elements import ELEMENT_TYPES, CubicSpring, register_element
+from torchnnm.diagnose.command import parse_location
+from torchnnm.diagnose.excitation import excited_band, noise_gaps
+from torchnnm.diagnose.fit import FitStatus, fit_parameters
+from torchnnm.diagnose.localised import LocalisedSimulator
+from torchnnm.diagnose.measurements import MeasuredRun, band_limit, split_uses
+from torchnnm.elements import ELEMENT_TYPES, CubicSpring, NonlinearDamper, register_element
+from torchnnm.gvt.records import Channel
 from torchnnm.io.campaign import read_campaign
-from torchnnm.io.model_file import load_model
 from torchnnm.model import StructuralModel
 
-REPORT_KEYS = {"discrepancies", "effect", "candidates", "gap_before", "gap_after", "gap_metric", "validation"}
+MASSES = np.array([1.0, 0.8, 1.2])
+LABELS = ["1:1", "2:1", "3:1"]
+STIFFNESS = np.array([[2.0e4, -1.0e4, 0.0], [-1.0e4, 2.0e4, -1.0e4], [0.0, -1.0e4, 1.5e4]])
+DAMPING = 2e-4 * STIFFNESS + 0.5 * np.diag(MASSES)
 
 
-def _check_effect(report: dict, truth) -> None:
-    assert report["effect"]["type"] == truth.type
-    assert sorted(report["effect"]["dofs"]) == sorted(truth.dofs)
+def _sweep(t: np.ndarray, amplitude: float, f0: float = 3.0, f1: float = 30.0, duration: float = 12.0) -> np.ndarray:
+    """Linear swept sine with cosine ramps [N]."""
+    phase = 2 * np.pi * (f0 * t + 0.5 * (f1 - f0) / duration * t**2)
+    ramp = np.clip(np.minimum(t / 0.5, (duration - t) / 0.5), 0.0, 1.0)
+    return amplitude * np.sin(phase) * np.sin(0.5 * np.pi * ramp) ** 2 * (t < duration)
 
 
-@pytest.fixture(scope="module")
-def negative_control(tmp_path_factory):
-    """Noise only, run through the command-line hook."""
-    folder = tmp_path_factory.mktemp("none")
-    case = draw_case(folder, 11, effect="none")
-    parser = argparse.ArgumentParser()
-    add_parser(parser.add_subparsers())
-    args = parser.parse_args(["diagnose", str(case.model_path), str(case.campaign_path), "--out",
-                              str(folder / "out"), "--quiet"])
-    assert run(args) == 0
-    return case, json.loads((folder / "out" / "report.json").read_text()), folder / "out"
+def _scipy_response(k3: float, c2: float, amplitude: float, fs: float, n: int) -> np.ndarray:
+    """Accelerations (3, n) of the chain with a cubic spring 1-2 and a quadratic damper 3-ground, DOP853."""
+    minv = 1.0 / MASSES
+
+    def rhs(t, z):
+        x, v = z[:3], z[3:]
+        f = np.zeros(3)
+        f[0] = _sweep(np.array([t]), amplitude)[0]
+        d = x[0] - x[1]
+        nl = np.array([k3 * d**3, -k3 * d**3, c2 * v[2] * abs(v[2])])
+        return np.concatenate([v, minv * (f - STIFFNESS @ x - DAMPING @ v - nl)])
+
+    t = np.arange(n) / fs
+    solution = scipy.integrate.solve_ivp(rhs, (0.0, t[-1]), np.zeros(6), method="DOP853", t_eval=t, rtol=1e-10,
+                                         atol=1e-13, max_step=1.0 / fs)
+    z = solution.y
+    accelerations = np.stack([rhs(ti, z[:, i])[3:] for i, ti in enumerate(t)], axis=1)
+    return accelerations
 
 
-def test_negative_control_answers_none_and_leaves_the_model_alone(negative_control):
-    case, report, out = negative_control
-    assert REPORT_KEYS <= set(report)
-    assert report["effect"]["type"] == "none" and report["effect"]["parameters"] == {}
-    nominal, updated = load_model(case.model_path), load_model(out / "model_updated.toml")
-    assert len(updated.elements) == 0
-    assert torch.allclose(updated.stiffness, nominal.stiffness, rtol=0, atol=0)
-    assert torch.allclose(updated.damping, nominal.damping, rtol=1e-12, atol=1e-12)
-    assert report["gap_after"] == report["gap_before"]
-    # Noise of 1 % of each channel's RMS: the nominal model is already at the noise floor.
-    assert 0.005 < report["gap_before"] < 0.02
-    assert not any(d["significant"] for d in report["discrepancies"])
-    assert (out / "report.md").is_file() and all((out / f).is_file() for f in report["figures"])
-    assert report["backbone"]["status"] == "skipped" and "none" in report["backbone"]["note"]
-    assert "backbone.png" not in report["figures"]
+def _run(accelerations: np.ndarray, force: np.ndarray, fs: float, band: tuple[float, float]) -> MeasuredRun:
+    excitation = np.zeros((force.size, 3))
+    excitation[:, 0] = force
+    channels = tuple(Channel(label, "acceleration") for label in LABELS)
+    return MeasuredRun("run.uff", "1 N", 1.0, "estimation", fs, excitation, band_limit(excitation.T, fs, band).T,
+                       channels, band_limit(accelerations, fs, band), None, accelerations)
 
 
-def _diagnosed(folder, effect, seed, linear_error):
-    case = draw_case(folder, seed, effect=effect, linear_error=linear_error)
-    return case, diagnose(case.model_path, case.campaign_path, folder / "out", progress=False), folder / "out"
+def test_localised_simulator_matches_scipy_dop853_with_a_cubic_spring_and_a_quadratic_damper():
+    """Band-limited accelerations of the frequency-domain Newton solver against DOP853 at rtol 1e-10.
 
-
-@pytest.fixture(scope="module")
-def hidden_cubic(tmp_path_factory):
-    """Hidden hardening cubic spring at 2:1-3:1 (seed 1), nominal model with 2 % spring errors."""
-    return _diagnosed(tmp_path_factory.mktemp("cubic"), "cubic_stiffness", 1, 0.02)
-
-
-@pytest.fixture(scope="module")
-def hidden_clearance(tmp_path_factory):
-    """Hidden softening clearance to ground at 4:1 (seed 2)."""
-    return _diagnosed(tmp_path_factory.mktemp("clearance"), "clearance", 2, 0.0)
-
-
-@pytest.mark.parametrize("diagnosis, key", [
-    ("hidden_cubic", "k3"),
-    pytest.param("hidden_clearance", "stiffness", marks=pytest.mark.slow),
-])
-def test_hidden_effect_is_named_fitted_and_closes_the_validation_gap(request, diagnosis, key):
-    case, report, out = request.getfixturevalue(diagnosis)
-    _check_effect(report, case.truth)
-    fitted = report["effect"]["parameters"][key]
-    assert fitted == pytest.approx(case.truth.parameters[key], rel=0.05)
-    assert report["effect"]["uncertainty"][key] < 0.05 * abs(fitted)
-    assert report["validation"]["gap_after"] < 0.3 * report["validation"]["gap_before"]
-    assert any(d["kind"] == "amplitude_dependent" and d["significant"] for d in report["discrepancies"])
-    updated = load_model(out / "model_updated.toml")
-    assert [e.type_name for e in updated.elements] == [report["effect"]["element_type"]]
-    assert report["effect"]["type"] in EFFECT_TYPES
-
-
-def test_backbone_of_the_updated_model_follows_single_mode_harmonic_balance(hidden_cubic):
-    """The updated model's backbone against the first-order single-mode harmonic-balance estimate.
-
-    With ``x = a phi cos(w t)`` (``phi`` mass-normalised) the cubic force projected on the mode gives
-    ``w^2 = w0^2 + 3/4 k3 phi_c^4 a^2 = w0^2 + 3/4 k3 phi_c^2 A^2`` with ``A = phi_c a`` the
-    first-harmonic amplitude of the connection deformation. It is the first term of an expansion in
-    ``eps = 3/4 k3 phi_c^2 A^2 / w0^2`` (about twice the relative frequency shift); the other modes
-    and the third harmonic, which the cubic force drives, enter at ``O(eps^2)``, so the relative error
-    of the estimated shift is ``O(eps)``: the tolerance is 3 x the estimated relative shift (measured
-    on this chain: 2.3-2.9 x, the same factor from a 0.1 % to a 10 % shift, so the error does fall
-    linearly with the shift). At small amplitude the backbone must be the linear mode (eigvalsh).
+    The solver treats the sampled force as band-limited; the sweep (3-30 Hz) and the cubic's third
+    harmonic (< 90 Hz) stay below the 100 Hz Nyquist frequency, so the difference is the aliasing of
+    the damper's higher harmonics and the record-end of the sweep, far below the 1 % noise of a test.
     """
-    _, report, out = hidden_cubic
-    backbone = report["backbone"]
-    assert backbone["status"] == "computed" and backbone["dofs"] == ["2:1", "3:1"] and backbone["mode"] == 2
-    assert (out / "backbone.png").is_file() and "backbone.png" in report["figures"]
-    assert "![backbone.png](backbone.png)" in (out / "report.md").read_text()
-    updated = load_model(out / "model_updated.toml")
-    k3 = float(updated.elements[0].k3)
-    eigenvalues, shapes = scipy.linalg.eigh(updated.stiffness.numpy(), updated.mass.numpy())
-    w0 = math.sqrt(eigenvalues[1])
-    phi_c = shapes[1, 1] - shapes[2, 1]
-    curve = backbone["updated"]
-    amplitude, freq = np.array(curve["amplitude_m"]), 2 * math.pi * np.array(curve["freq_hz"])
-    estimate = np.sqrt(w0**2 + 0.75 * k3 * phi_c**2 * amplitude**2)
-    assert freq[0] == pytest.approx(w0, rel=1e-4)
-    assert freq[0] - w0 == pytest.approx(estimate[0] - w0, rel=0.01)
-    largest = max(p["amplitude_m"] for p in backbone["measured"])
-    assert amplitude[-1] >= largest  # continued past the largest measured level
-    at_largest = np.interp(largest, amplitude, freq)
-    estimated = math.sqrt(w0**2 + 0.75 * k3 * phi_c**2 * largest**2)
-    assert 0.03 < (estimated - w0) / w0  # a real shift, not the linear end
-    assert at_largest - w0 == pytest.approx(estimated - w0, rel=3 * (estimated - w0) / w0)
-    # The nominal model is linear: its backbone is its linear frequency, flat.
-    nominal = load_model(report["model"])
-    f_nominal = math.sqrt(scipy.linalg.eigh(nominal.stiffness.numpy(), nominal.mass.numpy())[0][1]) / (2 * math.pi)
-    assert backbone["nominal"]["kind"] == "linear"
-    assert backbone["nominal"]["freq_hz"] == pytest.approx([f_nominal] * 2, rel=1e-12)
-    # The measured points are the Find stage's identified frequencies of mode 2, one per level.
-    found = [d["freq_measured_hz"] for d in report["discrepancies"] if d["mode"] == 2]
-    assert [p["freq_hz"] for p in backbone["measured"]] == found and len(found) == 5
+    fs, n, band = 200.0, 3000, (3.0, 30.0)
+    k3, c2 = 2.0e7, 10.0
+    force = _sweep(np.arange(n) / fs, 20.0)
+    reference = _scipy_response(k3, c2, 20.0, fs, n)
+    linear_reference = _scipy_response(0.0, 0.0, 20.0, fs, n)
+    model = StructuralModel(np.diag(MASSES), STIFFNESS, dof_labels=LABELS, damping=DAMPING)
+    run = _run(reference, force, fs, band)
+    elements = [CubicSpring(3, [0, 1], k3), NonlinearDamper(3, [2], c2, 2.0)]
+    simulated = LocalisedSimulator(model, [run], band).simulate(elements)[0]
+    measured = band_limit(reference, fs, band)
+    effect = np.linalg.norm(band_limit(reference - linear_reference, fs, band)) / np.linalg.norm(measured)
+    error = np.linalg.norm(simulated - measured) / np.linalg.norm(measured)
+    assert effect > 0.2  # the nonlinearity changes the response by more than 20 %
+    assert error < 1e-3  # ten times below the 1 % noise of a campaign
 
 
-def test_forward_difference_jacobian_matches_autograd_gradient(tmp_path):
-    """J' r from the fit's forward differences against reverse-mode autograd of 0.5 ||r||^2."""
-    case = draw_case(tmp_path, 3, effect="none", noise=0.0)
-    model = load_model(case.model_path)
-    runs, _, _ = prepare_runs(model, read_campaign(case.campaign_path, dof_labels=model.dof_labels), (1.0, 15.0))
-    runs = runs[-1:]
-    config = SimulationConfig((1.0, 15.0))
-    factory = lambda p: [_cubic(model, p[0])]
-    residual, jacobian = _evaluate(model, factory, np.array([3.0e5]), runs, config, True)
-    k3 = torch.tensor(3.0e5, dtype=torch.float64, requires_grad=True)
-    simulated = simulate_runs(with_elements(model, factory([k3])), runs, config)
-    cost = 0.5 * weighted_residuals(simulated, runs, config).pow(2).sum()
-    (gradient,) = torch.autograd.grad(cost, k3)
-    assert float(jacobian[:, 0] @ residual) == pytest.approx(float(gradient), rel=1e-4)
+def test_excited_band_and_noise_floor_of_a_known_signal():
+    """A 10-38 Hz sweep with 1 % white noise: the excited band is the sweep's, the noise floor its level."""
+    fs, n = 500.0, 16000
+    rng = np.random.default_rng(0)
+    t = np.arange(n) / fs
+    force = _sweep(t, 1.0, 10.0, 38.0, 30.0)
+    excitation = np.zeros((n, 3))
+    excitation[:, 0] = force + 0.01 * np.std(force) * rng.standard_normal(n)
+    clean = band_limit(np.tile(force, (3, 1)), fs, (10.0, 38.0))
+    sigma = 0.01 * np.std(clean)
+    raw = clean + sigma * rng.standard_normal(clean.shape)
+    run = MeasuredRun("r", "1", 1.0, "estimation", fs, excitation, excitation,
+                      tuple(Channel(label, "acceleration") for label in LABELS), raw, None, raw)
+    low, high = excited_band(run)
+    assert 9.0 < low < 10.5 and 37.5 < high < 39.5
+    (floor,) = noise_gaps([run], [raw], (10.0, 38.0), [(low, high)])
+    # Expected: the white noise's share of the in-band energy.
+    expected = math.sqrt(sigma**2 * n * (28.0 / 250.0) / np.mean(np.sum(band_limit(raw, fs, (10.0, 38.0))**2, axis=1)))
+    assert floor == pytest.approx(expected, rel=0.1)
 
 
-def _cubic(model, k3):
-    element = CubicSpring(model.n_dofs, [1, 2], 1.0)
-    element.k3 = k3
-    return element
+def test_sandwich_sigma_covers_the_spread_of_fits_to_correlated_noise():
+    """Fits of a line's slope to band-limited (correlated) noise: the sandwich sigma matches the spread of
+    the estimates over many draws (within 25 %), where s^2 (J'J)^-1 is several times too small."""
+    rng = np.random.default_rng(1)
+    x = np.linspace(0.0, 1.0, 2000)
+    b, a = scipy.signal.butter(2, 0.02)
+    estimates, sigmas, naive = [], [], []
+    for _ in range(200):
+        noise = scipy.signal.lfilter(b, a, rng.standard_normal(x.size)) * 5.0
+        y = 2.0 * x + noise
+        fit = fit_parameters(lambda p: p[0] * x - y, [1.0], n_pairs=1, segments=np.arange(x.size) // 100)
+        assert fit.status == FitStatus.CONVERGED
+        estimates.append(fit.values[0])
+        sigmas.append(fit.sigma[0])
+        naive.append(math.sqrt(fit.cost / (x.size - 1) / (x @ x)))
+    spread = float(np.std(estimates))
+    assert float(np.median(sigmas)) == pytest.approx(spread, rel=0.25)
+    assert float(np.median(naive)) < 0.5 * spread
+
+
+def test_a_fit_whose_start_has_no_response_is_a_result_not_an_exception():
+    fit = fit_parameters(lambda p: np.full(3, np.nan), [1.0], n_pairs=1, segments=np.zeros(3, dtype=int))
+    assert fit.status == FitStatus.DIVERGED and math.isnan(fit.sigma[0])
 
 
 def test_band_limited_integration_of_a_sine_is_exact():
@@ -192,16 +166,17 @@ def test_a_newly_registered_element_type_becomes_a_candidate():
     assert {spec.effect for spec in candidate_specs()} == set(EFFECT_TYPES[:5])
 
 
-def test_split_and_bad_input_give_clear_errors(tmp_path, negative_control):
-    case, _, _ = negative_control
-    campaign = read_campaign(case.campaign_path)
-    uses, why = split_uses(campaign)
-    assert uses == ["estimation", "validation", "estimation", "validation", "estimation"] and "use keys" in why
-    text = case.campaign_path.read_text().replace('use = "validation"', "", 1)
-    broken = case.campaign_path.parent / "broken.toml"
-    broken.write_text(text)
+def test_split_and_bad_input_give_clear_errors(tmp_path):
+    from torchnnm.io.campaign import Campaign, Run
+    from torchnnm.gvt.records import TimeHistory
+
+    record = TimeHistory(100.0, (Channel("1:1", "force"), Channel("2:1", "acceleration")), np.zeros((2, 8)))
+    runs = tuple(Run(f"r{i}.uff", "swept_sine", f"{i} N", record) for i in range(4))
+    uses, why = split_uses(Campaign("c", runs))
+    assert uses == ["estimation", "validation", "estimation", "validation"] and "interleaved" in why
+    mixed = Campaign("c", (Run("a.uff", "swept_sine", "1 N", record, use="estimation"),) + runs[1:])
     with pytest.raises(ValueError, match="every \\[\\[run\\]\\] or none gives 'use'"):
-        diagnose(case.model_path, broken, tmp_path / "out", progress=False)
+        split_uses(mixed)
     with pytest.raises(ValueError, match="min_improvement"):
         DiagnoseConfig(min_improvement=-1.0)
     with pytest.raises(ValueError, match="band"):
@@ -210,6 +185,17 @@ def test_split_and_bad_input_give_clear_errors(tmp_path, negative_control):
         DiagnoseConfig(locations=(("1:1", "2:1", "3:1"),))
     with pytest.raises(ValueError, match="each connection once"):
         DiagnoseConfig(locations=((("1:1", "2:1"), ("1:1", "2:1")),))
+    with pytest.raises(ValueError, match="shortlist"):
+        DiagnoseConfig(shortlist_iterations=0)
+
+
+def test_an_existing_report_is_never_overwritten(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "report.json").write_text("{}")
+    with pytest.raises(ValueError, match="holds a diagnosis already"):
+        diagnose(tmp_path / "model.toml", tmp_path / "campaign.toml", out, progress=False)
+    assert (out / "report.json").read_text() == "{}"
 
 
 def test_a_group_location_shares_one_parameter_over_its_connections():
@@ -219,30 +205,8 @@ def test_a_group_location_shares_one_parameter_over_its_connections():
     assert Location.parse(("2:1",)).members == (Location(("2:1",)),)
     assert Location.parse(parse_location("1:1,2:1; 3:1,4:1")) == group
     assert parse_location("4:1") == ("4:1",)
-    model = StructuralModel(np.diag(MASSES), stiffness_matrix(SPRINGS), dof_labels=LABELS)
+    model = StructuralModel(np.eye(4), np.diag([1.0, 2.0, 3.0, 4.0]), dof_labels=["1:1", "2:1", "3:1", "4:1"])
     spec = next(s for s in candidate_specs() if s.effect == "cubic_stiffness")
     k3 = torch.tensor(2.0e5, dtype=torch.float64)
     elements = build_elements(model, spec, group, {"k3": k3}, {})
     assert [e.dofs for e in elements] == [(0, 1), (2, 3)] and all(e.k3 is k3 for e in elements)
-
-
-@pytest.mark.slow
-def test_confusion_matrix_over_many_seeds(tmp_path):
-    """Every hidden type, several seeds each, half of them with 2 % linear errors in the nominal model."""
-    import importlib.util
-    from pathlib import Path
-
-    script = Path(__file__).resolve().parents[1] / "benchmarks" / "diagnose_study.py"
-    spec = importlib.util.spec_from_file_location("diagnose_study", script)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    study = module.run_study(tmp_path, seeds_per_type=3)
-    assert study["type_rate"] >= 0.85
-    assert study["location_rate"] >= 0.85
-    assert study["validation_shrink_rate"] >= 0.85
-    assert study["median_parameter_error"] < 0.05
-    # the negative controls: noise only answers none; with the nominal model's linear errors, never
-    # a nonlinear effect
-    controls = [c for c in study["cases"] if c["type"] == "none"]
-    assert all(c["named"] == "none" for c in controls if not c["linear_error"])
-    assert all(c["named"] in ("none", "linear_stiffness_error", "linear_damping_error") for c in controls)

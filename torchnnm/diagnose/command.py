@@ -23,7 +23,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("campaign", help="campaign manifest (TOML) of UFF 58 runs")
     parser.add_argument("--out", required=True, help="output folder")
     parser.add_argument("--band", type=float, nargs=2, metavar=("F_LOW", "F_HIGH"),
-                        help="analysis band [Hz] (default 0.5 x lowest model frequency to 0.45 x sample rate)")
+                        help="analysis band [Hz] (default: the band every run's force excites)")
     parser.add_argument("--substeps", type=int, default=2, help="RK4 steps per sample interval (default 2)")
     parser.add_argument("--transient", type=float, default=0.0,
                         help="seconds at the start of each run left out of the comparison (default 0)")
@@ -35,8 +35,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                         help="candidate location, one DOF label (to ground) or two comma-separated; several "
                              "such connections separated by ';' are a group of identical joints sharing one "
                              "effect; repeatable (default: every connection of the stiffness matrix)")
-    parser.add_argument("--min-improvement", type=float, default=0.01,
-                        help="smallest reduction of the screening residual for an effect to be added (default 0.01)")
+    parser.add_argument("--min-improvement", type=float, default=0.0,
+                        help="smallest reduction of the screening residual for a candidate to be fitted (default 0)")
+    parser.add_argument("--linear-background", action="store_true",
+                        help="screen nonlinear candidates also together with linear changes at every connection and "
+                             "mode (nominal models with distributed linear errors)")
+    parser.add_argument("--overwrite", action="store_true", help="replace a diagnosis already in --out")
     parser.add_argument("--screening", choices=METHODS + ("auto",), default="auto",
                         help="residual the candidate effects are ranked on: 'output' (the response residual), "
                              "'equation' (the equation error of the measured states) or 'auto' (default: "
@@ -60,8 +64,10 @@ def run(args: argparse.Namespace) -> int:
             band=None if args.band is None else (args.band[0], args.band[1]), substeps=args.substeps,
             transient=args.transient, initial_state=args.initial_state,
             screening=args.screening, locations=locations, min_improvement=args.min_improvement,
+            linear_background=args.linear_background,
         )
-        report = diagnose(args.model, args.campaign, args.out, config, progress=False if args.quiet else None)
+        report = diagnose(args.model, args.campaign, args.out, config, progress=False if args.quiet else None,
+                          overwrite=args.overwrite)
     except (ValueError, KeyError) as err:
         print(f"torchnnm diagnose: error: {err}", file=sys.stderr)
         return 2

@@ -19,6 +19,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 import scipy.signal
 
@@ -117,7 +119,8 @@ def noise_gaps(runs: Sequence[MeasuredRun], raw: Sequence[np.ndarray], band: tup
         if quiet.sum() < 32 or not inside.any():
             out.append(None)
             continue
-        level = np.median(spectrum[:, quiet], axis=1)
+        # |X_k|^2 of noise is exponentially distributed: its median is ln 2 times its mean.
+        level = np.median(spectrum[:, quiet], axis=1) / math.log(2.0)
         ratio = level * inside.sum() / np.maximum(spectrum[:, inside].sum(axis=1), 1e-300)
         out.append(float(np.sqrt(np.mean(np.minimum(ratio, 1.0)))))
     return out

@@ -17,6 +17,7 @@ from ..io.campaign import Campaign
 from ..model import StructuralModel
 
 _ORDER = {"displacement": 0, "velocity": 1, "acceleration": 2}
+EXPANSION_MARGIN = 0.05  # modes within this relative distance of the band span the expanded motion
 
 
 @dataclass(frozen=True, eq=False)
@@ -34,7 +35,8 @@ class MeasuredRun:
         sweep's onset and the record's wrap-around, into the band)
     force : (T, n) the same, band-limited (the Find stage's and the equation-error screening's force)
     channels : response channels; response : (n_channels, T) band-limited measurement [SI]
-    states : ``(x, v, a)`` each (T, n) [m, m/s, m/s^2], or ``None`` when some DOF is unmeasured
+    states : ``(x, v, a)`` each (T, n) [m, m/s, m/s^2]; unmeasured DOFs are expanded on the model's modes
+        near the band; ``None`` when there are fewer sensors than such modes
     raw : (n_channels, T) the response channels as recorded (the noise floor is read off them)
     """
 
@@ -151,11 +153,21 @@ def _states(
         # Prefer displacement (no integration), then velocity, then acceleration.
         if dof not in chosen or _ORDER[channel.quantity] < _ORDER[channels[chosen[dof]].quantity]:
             chosen[dof] = i
-    if len(chosen) < model.n_dofs:
-        return None
     x = np.zeros((model.n_dofs, rows.shape[1]))
     for dof, i in chosen.items():
         x[dof] = band_limit(rows[i], sample_rate, band, -_ORDER[channels[i].quantity])
+    if len(chosen) < model.n_dofs:
+        # Unmeasured DOFs from the model's modes near the band (modal expansion, SEREP-like): the band-limited
+        # motion lives on those modes. Impossible with fewer sensors than such modes.
+        modes = model.linear_modes()
+        near = (modes.freq_hz >= band[0] * (1 - EXPANSION_MARGIN)) & (modes.freq_hz <= band[1] * (1 + EXPANSION_MARGIN))
+        shapes = modes.shapes[:, near]
+        measured = sorted(chosen)
+        if shapes.shape[1] == 0 or len(measured) < shapes.shape[1]:
+            return None
+        coordinates = np.linalg.lstsq(shapes[measured], x[measured], rcond=None)[0]
+        unmeasured = [dof for dof in range(model.n_dofs) if dof not in chosen]
+        x[unmeasured] = shapes[unmeasured] @ coordinates
     v = band_limit(x, sample_rate, band, 1)
     a = band_limit(x, sample_rate, band, 2)
     return x.T, v.T, a.T

@@ -97,6 +97,21 @@ def _backbone_lines(backbone: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _excitation_lines(report: dict[str, Any]) -> list[str]:
+    excitation = report.get("excitation")
+    if not excitation:
+        return []
+    lines = ["## 0. Excitation", "", "Unexcited bands (not analysed): " + ", ".join(
+        f"{low:.3g}-{high:.3g} Hz" for low, high in excitation["unexcited_bands_hz"]) + "."]
+    unobserved = [m for m in excitation["modes"] if not m["observed"]]
+    if unobserved:
+        lines.append("Model modes not observed (outside the excitation or without coherence; never a discrepancy): "
+                     + ", ".join(f"{m['mode']} ({m['freq_hz']:.3g} Hz)" for m in unobserved) + ".")
+    if report.get("noise_floor") is not None:
+        lines.append(f"Noise floor (gap an exact model would leave): {report['noise_floor']:.4f}.")
+    return lines + [""]
+
+
 def write_report(
     out: Path, report: dict[str, Any], runs: Sequence[MeasuredRun], before, after,
     model: StructuralModel, updated: StructuralModel,
@@ -121,6 +136,7 @@ def write_report(
         f"Candidates ranked on the {report['screening']} error ({report['screening_reason']}). "
         f"Gap metric: {report['gap_metric']}.",
         "",
+        *_excitation_lines(report),
         "## 1. Find",
         "",
         "| band [Hz] | level | use | f meas [Hz] | f model [Hz] | shift | dzeta | peak ratio | band error | significant | kind |",
@@ -134,12 +150,20 @@ def write_report(
         )
     lines += ["", f"Localisation ({report['screening']}-error RSS reduction of the best effect at each connection):", ""]
     lines += [f"- {item['location']}: {item['rss_reduction']:.3f}" for item in report["localisation"]]
-    lines += ["", "## 2. Name", "", "| rank | type | dofs | score | dBIC | RSS reduction | with linear background |",
-              "|---|---|---|---|---|---|---|"]
+    lines += ["", "## 2. Name", "", f"Screening ({report['screening']} error), best 10 of {len(report['candidates'])}:", "",
+              "| rank | type | where | dBIC | RSS reduction |", "|---|---|---|---|---|"]
     for rank, c in enumerate(report["candidates"][:10], 1):
         where = _where(c) or (f"mode {c['mode']}" if "mode" in c else "")
-        lines.append(f"| {rank} | {c['type']} | {where} | {c['score']:.3f} | {c['delta_bic']:.1f} | "
-                     f"{c['rss_reduction']:.3f} | {c['with_linear_background']} |")
+        lines.append(f"| {rank} | {c['type']} | {where} | {c['delta_bic']:.1f} | {c['rss_reduction']:.3f} |")
+    lines += ["", "Shortlist fitted by output error (the simulated response against the measured one):", "",
+              "| type | where | estimation gap | t to best | probability |", "|---|---|---|---|---|"]
+    for c in report["fitted_candidates"]:
+        where = _where(c) or (f"mode {c['mode']}" if "mode" in c else "")
+        lines.append(f"| {c['type']} | {where} | {c['estimation_gap']:.4f} | {c['t_to_best']:.1f} | "
+                     f"{c['probability']:.3f} |")
+    if len(report["ties"]) > 1:
+        lines += ["", "Tied (cannot be told apart within the noise): " + ", ".join(
+            f"{c['type']} at {_where(c) or c.get('mode')} (p {c['probability']:.2f})" for c in report["ties"]) + "."]
     lines += ["", f"Decision: {report['decision']}.", "", "## 3. Add", ""]
     lines.append(f"Effect **{effect['type']}** at {_where(effect) or effect.get('mode', '-')}:")
     for key, value in effect["parameters"].items():
@@ -152,9 +176,9 @@ def write_report(
               f"| all runs | {report['gap_before']:.4f} | {report['gap_after']:.4f} |",
               f"| estimation | {report['estimation']['gap_before']:.4f} | {report['estimation']['gap_after']:.4f} |",
               f"| validation | {report['validation']['gap_before']:.4f} | {report['validation']['gap_after']:.4f} |",
-              "", "| run | level | use | gap before | gap after |", "|---|---|---|---|---|"]
-    lines += [f"| {r['run']} | {r['level']} | {r['use']} | {r['gap_before']:.4f} | {r['gap_after']:.4f} |"
-              for r in report["runs"]]
+              "", "| run | level | use | gap before | gap after | noise floor |", "|---|---|---|---|---|---|"]
+    lines += [f"| {r['run']} | {r['level']} | {r['use']} | {r['gap_before']:.4f} | {r['gap_after']:.4f} | "
+              f"{'-' if r['noise_floor'] is None else format(r['noise_floor'], '.4f')} |" for r in report["runs"]]
     lines += _backbone_lines(report["backbone"])
     lines += [""] + [f"![{name}]({name})" for name in figures]
     (out / "report.md").write_text("\n".join(lines) + "\n")
