@@ -7,7 +7,9 @@ and scored against its truth:
 - type right: ``effect.type`` equals the truth's type;
 - location right: ``set(effect.dofs) == set(truth.dofs)`` (for ``linear_damping_error``: the report's
   1-based ``effect.mode`` equals the truth's; not checked for ``none``);
-- validation gap at least halved (hidden effects only): ``validation.gap_after <= 0.5 gap_before``;
+- gap at least halved (hidden effects only): ``gap_after < 0.5 gap_before`` over all runs (the practice
+  README's rule), and the same on the validation runs alone (an effect sized to show only at the top,
+  estimation, level leaves nothing to halve there);
 - ``none`` answered for a hidden effect (count) and on ``none`` cases (rate);
 - 2-sigma coverage of the true parameters where the report's parameter means the same thing as the
   truth's (``truth.comparable``), when the type is right;
@@ -73,6 +75,7 @@ def score_case(truth: dict[str, Any], report: dict[str, Any], comparable: dict[s
         location_ok = set(effect.get("dofs", [])) == set(truth["dofs"])
     validation = report["validation"]
     halved = None if kind == "none" else bool(validation["gap_after"] <= 0.5 * validation["gap_before"])
+    gap_halved = None if kind == "none" else bool(report["gap_after"] < 0.5 * report["gap_before"])
     coverage = {}
     if named == kind:
         for key, value in comparable.items():
@@ -83,7 +86,7 @@ def score_case(truth: dict[str, Any], report: dict[str, Any], comparable: dict[s
     return {"type": kind, "named": named, "type_ok": named == kind, "location_ok": location_ok,
             "truth_dofs": truth.get("dofs", []), "named_dofs": effect.get("dofs", []),
             "truth_mode": truth.get("mode"), "named_mode": effect.get("mode"),
-            "validation_halved": halved, "validation_before": validation["gap_before"],
+            "validation_halved": halved, "gap_halved": gap_halved, "validation_before": validation["gap_before"],
             "validation_after": validation["gap_after"], "gap_before": report["gap_before"],
             "gap_after": report["gap_after"], "coverage": coverage, "seconds": report.get("seconds")}
 
@@ -103,7 +106,8 @@ def diagnose_folders(folders: list[Path], work: Path, comparable_of=None) -> lis
         except Exception as error:  # a crash is a result of the study, not the end of it
             rows.append({"case": folder.name, "type": truth["type"], "named": "error", "error": repr(error),
                          "type_ok": False, "location_ok": None if truth["type"] == "none" else False,
-                         "validation_halved": None if truth["type"] == "none" else False, "coverage": {},
+                         "validation_halved": None if truth["type"] == "none" else False,
+                         "gap_halved": None if truth["type"] == "none" else False, "coverage": {},
                          "seconds": time.perf_counter() - began})
             print(f"{folder.name:42s} ERROR {error!r}", flush=True)
             continue
@@ -138,6 +142,9 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "type_rate": _rate([r["type_ok"] for r in rows]),
         "location_rate": _rate([r["location_ok"] for r in hidden if r["location_ok"] is not None]),
         "validation_halved_rate": _rate([r["validation_halved"] for r in hidden]),
+        "gap_halved_rate": _rate([r["gap_halved"] for r in hidden]),
+        "right_rate": _rate([r["type_ok"] and r["location_ok"] is not False and r.get("gap_halved") is not False
+                             for r in rows]),
         "none_for_hidden_effect": sum(r["named"] == "none" for r in hidden),
         "hidden_effect_cases": len(hidden),
         "none_on_none_rate": _rate([r["named"] == "none" for r in nones]),
@@ -159,7 +166,9 @@ def print_summary(title: str, summary: dict[str, Any]) -> None:
         return "n/a" if value is None else f"{value:.3f}"
 
     print(f"type rate {fmt(summary['type_rate'])}; location rate {fmt(summary['location_rate'])}; "
-          f"validation gap halved {fmt(summary['validation_halved_rate'])} (hidden effects)")
+          f"gap halved {fmt(summary['gap_halved_rate'])}, validation gap halved "
+          f"{fmt(summary['validation_halved_rate'])} (hidden effects); right (type, location, gap halved: the "
+          f"practice README's rule) {fmt(summary['right_rate'])}")
     print(f"'none' for a hidden effect: {summary['none_for_hidden_effect']} of {summary['hidden_effect_cases']}; "
           f"'none' on none cases: {fmt(summary['none_on_none_rate'])}")
     print(f"2-sigma coverage of comparable true parameters: {fmt(summary['coverage_2sigma'])} "

@@ -180,7 +180,7 @@ def _simulate_run(transfer: _Transfer, run: MeasuredRun, elements: Sequence[Conn
         lin = (modal_b.T[None] @ (transfer.inverse_dynamic @ modal_force[..., None]))[..., 0]  # (F, k)
         d_lin = np.fft.irfft(lin, n=n_fft, axis=0)[:T]
         v_lin = np.fft.irfft(1j * transfer.omega[:, None] * lin, n=n_fft, axis=0)[:T]
-        u, motion = _solve_forces(elements, d_lin, v_lin, gd, gv, n_fft, run.name, start)
+        u, motion = _solve_with_homotopy(elements, d_lin, v_lin, gd, gv, n_fft, run.name, start)
         u_spectrum = np.fft.rfft(u, n=n_fft, axis=0)  # (F, k)
         channels = channels - (readout @ (modal_b[None] @ u_spectrum[..., None]))[..., 0].T
     signal = np.fft.irfft(channels, n=n_fft, axis=-1)[:, :T]
@@ -191,6 +191,23 @@ def _convolve(kernel: np.ndarray, u: np.ndarray, n_fft: int) -> np.ndarray:
     """Causal convolution of (T, k) histories with a (F, k, k) transfer, truncated to T."""
     spectrum = np.fft.rfft(u, n=n_fft, axis=0)
     return np.fft.irfft((kernel @ spectrum[..., None])[..., 0], n=n_fft, axis=0)[: u.shape[0]]
+
+
+HOMOTOPY_STEPS = (0.25, 0.5, 0.75, 1.0)
+
+
+def _solve_with_homotopy(elements: Sequence[ConnectionElement], d_lin: np.ndarray, v_lin: np.ndarray, gd: np.ndarray,
+                         gv: np.ndarray, n_fft: int, name: str, start: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_solve_forces`, and where Newton fails from ``start`` or the linear motion, the same with
+    the element forces scaled by ``HOMOTOPY_STEPS`` in turn, each solution starting the next (a strong
+    element moves the motion far from the linear one)."""
+    try:
+        return _solve_forces(elements, d_lin, v_lin, gd, gv, n_fft, name, start)
+    except NotConverged:
+        motion = None
+        for factor in HOMOTOPY_STEPS:
+            force, motion = _solve_forces(elements, d_lin, v_lin, factor * gd, factor * gv, n_fft, name, motion)
+        return force, motion
 
 
 def _solve_forces(elements: Sequence[ConnectionElement], d_lin: np.ndarray, v_lin: np.ndarray, gd: np.ndarray,
