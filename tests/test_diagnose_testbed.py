@@ -58,7 +58,11 @@ def testbed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     assert cubic.variant == "hardening_quintic"
     none = _short("chain", "none", 0, **plain)
     stepped = _short("grid", "none", 3)  # stepped sine, 3 DOFs without a sensor
-    return {"cubic": he.generate(cubic, out), "none": he.generate(none, out), "stepped": he.generate(stepped, out)}
+    # Stepped sine at 5 levels, 3 DOFs without a sensor, a pure softening cubic (its k3 is comparable).
+    stepped_cubic = he.draw_spec("chain", "cubic_stiffness", 3)
+    assert stepped_cubic.kind == "stepped" and stepped_cubic.n_unmeasured > 0
+    return {"cubic": he.generate(cubic, out), "none": he.generate(none, out), "stepped": he.generate(stepped, out),
+            "stepped_cubic": he.generate(stepped_cubic, out)}
 
 
 def test_generator_shares_no_code_with_torchnnm() -> None:
@@ -144,7 +148,7 @@ def test_campaign_reads_back_through_torchnnm(testbed: dict[str, Path]) -> None:
         assert len(measured) == model.n_dofs - len(truth["unmeasured_dofs"])
 
 
-@pytest.mark.parametrize("name", ["cubic", "none"])
+@pytest.mark.parametrize("name", ["cubic", "none", "stepped_cubic"])
 def test_diagnose_meets_the_goals_on_the_testbed(testbed: dict[str, Path], tmp_path: Path, name: str) -> None:
     from torchnnm.diagnose import diagnose
 
@@ -160,3 +164,7 @@ def test_diagnose_meets_the_goals_on_the_testbed(testbed: dict[str, Path], tmp_p
     if truth["type"] != "none":
         assert set(report["effect"]["dofs"]) == set(truth["dofs"])
         assert report["validation"]["gap_after"] <= 0.5 * report["validation"]["gap_before"]
+    for key, value in truth.get("comparable", {}).items():
+        if key in report["effect"]["parameters"]:
+            estimate, sigma = report["effect"]["parameters"][key], report["effect"]["uncertainty"][key]
+            assert abs(estimate - value) <= 2.0 * sigma + 0.05 * abs(value)

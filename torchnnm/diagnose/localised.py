@@ -40,6 +40,7 @@ from .measurements import MeasuredRun, band_limit
 
 _DERIVATIVE = {"displacement": 0, "velocity": 1, "acceleration": 2}
 NEWTON_TOLERANCE = 1e-9  # relative norm of u - g(d, d')
+STALL_WINDOW, STALL_FACTOR = 3, 0.5  # give up when 3 iterations do not halve the residual
 MAX_NEWTON = 15  # beyond this the caller is better served by time stepping (stick-slip at high slopes)
 
 
@@ -75,6 +76,8 @@ class _Transfer:
     omega: np.ndarray  # (F,) [rad/s]
     inverse_dynamic: np.ndarray  # (F, m, m): modal receptance Dyn(w)^-1, zero on the static line
     shapes: np.ndarray  # (n, m) mass-normalised
+    omega_modes: np.ndarray  # (m,) [rad/s]
+    modal_damping: np.ndarray  # (m, m) Phi' C Phi [1/s]
 
 
 def _transfer(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray, n_samples: int, sample_rate: float,
@@ -95,7 +98,7 @@ def _transfer(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray, n_sa
     dynamic[0] = np.eye(m)
     inverse_dynamic = np.linalg.inv(dynamic)
     inverse_dynamic[0] = 0.0  # no static line, like the band-limited measurement
-    return _Transfer(n_fft, omega, inverse_dynamic, shapes)
+    return _Transfer(n_fft, omega, inverse_dynamic, shapes, omega_modes, modal_damping)
 
 
 class LocalisedSimulator:
@@ -106,8 +109,10 @@ class LocalisedSimulator:
     band : analysis band [Hz] the channels are limited to, like the measurement
     """
 
-    def __init__(self, model: StructuralModel, runs: Sequence[MeasuredRun], band: tuple[float, float]) -> None:
+    def __init__(self, model: StructuralModel, runs: Sequence[MeasuredRun], band: tuple[float, float],
+                 initial_states: Sequence[np.ndarray] | None = None) -> None:
         self.model, self.runs, self.band = model, list(runs), band
+        self.initial_states = None if initial_states is None else [np.asarray(z) for z in initial_states]
         self._cache: dict[tuple, _Transfer] = {}
         self._motions: dict[tuple, np.ndarray] = {}  # last converged connection motion per run and connection set
 
@@ -137,7 +142,8 @@ class LocalisedSimulator:
         for index, run in enumerate(self.runs):
             transfer = self._get_transfer(stiffness, damping, run)
             start = self._motions.get((index, signature))
-            signal, motion = _simulate_run(transfer, run, nonlinear, self.model, self.band, start)
+            z0 = None if self.initial_states is None else self.initial_states[index]
+            signal, motion = _simulate_run(transfer, run, nonlinear, self.model, self.band, start, z0)
             if motion is not None:
                 self._motions[(index, signature)] = motion
             out.append(signal)
@@ -164,9 +170,14 @@ def _law(elements: Sequence[ConnectionElement], d: np.ndarray, v: np.ndarray) ->
 
 def _simulate_run(transfer: _Transfer, run: MeasuredRun, elements: Sequence[ConnectionElement],
                   model: StructuralModel, band: tuple[float, float],
-                  start: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
-    """Band-limited channels (C, T) and the connection motion (T, 2k) (``None`` without elements)."""
+                  start: np.ndarray | None, z0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """Band-limited channels (C, T) and the connection motion (T, 2k) (``None`` without elements).
+
+    z0 : (2n,) initial state ``[x0; v0]`` [m, m/s]; its free response (exact, modal) is added to the
+    linear response from rest, which the convolutions give.
+    """
     n_fft, T = transfer.n_fft, run.n_samples
+    free = None if z0 is None else _free_response(transfer, model, z0, T, run.sample_rate)
     readout = _readout(transfer, model, run)  # (F, C, m)
     modal_force = np.fft.rfft(run.excitation @ transfer.shapes, n=n_fft, axis=0)  # (F, m)
     channels = (readout @ modal_force[..., None])[..., 0].T  # (C, F)
@@ -180,11 +191,32 @@ def _simulate_run(transfer: _Transfer, run: MeasuredRun, elements: Sequence[Conn
         lin = (modal_b.T[None] @ (transfer.inverse_dynamic @ modal_force[..., None]))[..., 0]  # (F, k)
         d_lin = np.fft.irfft(lin, n=n_fft, axis=0)[:T]
         v_lin = np.fft.irfft(1j * transfer.omega[:, None] * lin, n=n_fft, axis=0)[:T]
+        if free is not None:
+            d_lin, v_lin = d_lin + free[0] @ modal_b, v_lin + free[1] @ modal_b
         u, motion = _solve_with_homotopy(elements, d_lin, v_lin, gd, gv, n_fft, run.name, start)
         u_spectrum = np.fft.rfft(u, n=n_fft, axis=0)  # (F, k)
         channels = channels - (readout @ (modal_b[None] @ u_spectrum[..., None]))[..., 0].T
     signal = np.fft.irfft(channels, n=n_fft, axis=-1)[:, :T]
+    if free is not None:
+        rows = np.stack([transfer.shapes[model.dof_index(c.label)] for c in run.channels])  # (C, m)
+        signal = signal + np.stack([rows[i] @ free[_DERIVATIVE[c.quantity]].T for i, c in enumerate(run.channels)])
     return band_limit(signal, run.sample_rate, band), motion
+
+
+def _free_response(transfer: _Transfer, model: StructuralModel, z0: np.ndarray, n_samples: int,
+                   sample_rate: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Modal displacement, velocity and acceleration (T, m) of the unforced linear part from ``z0`` (2n,)."""
+    n, m = model.n_dofs, transfer.shapes.shape[1]
+    left = transfer.shapes.T @ model.mass.numpy()
+    initial = np.concatenate([left @ z0[:n], left @ z0[n:]])
+    system = np.block([[np.zeros((m, m)), np.eye(m)], [-np.diag(transfer.omega_modes**2), -transfer.modal_damping]])
+    rates, vectors = np.linalg.eig(system)
+    weights = np.linalg.solve(vectors, initial.astype(complex))
+    t = np.arange(n_samples) / sample_rate
+    state = (vectors @ (weights[:, None] * np.exp(rates[:, None] * t[None]))).real.T  # (T, 2m)
+    q, q_dot = state[:, :m], state[:, m:]
+    q_ddot = -q * transfer.omega_modes**2 - q_dot @ transfer.modal_damping.T
+    return q, q_dot, q_ddot
 
 
 def _convolve(kernel: np.ndarray, u: np.ndarray, n_fft: int) -> np.ndarray:
@@ -231,8 +263,13 @@ def _solve_forces(elements: Sequence[ConnectionElement], d_lin: np.ndarray, v_li
 
     residual, g, slope_d, slope_v = residual_of(y)
     scale = max(float(np.linalg.norm(linear)), 1e-300)
+    history: list[float] = []
     for iteration in range(MAX_NEWTON):
         norm = float(np.linalg.norm(residual))
+        history.append(norm)
+        if len(history) > STALL_WINDOW and norm > STALL_FACTOR * history[-1 - STALL_WINDOW]:
+            raise NotConverged(f"{name}: Newton stalls (residual {norm / scale:.2e} relative after {iteration} "
+                               "iterations)")
         if not np.isfinite(norm):
             raise NotConverged(f"{name}: the connection motion is not finite at Newton iteration {iteration}")
         if norm <= NEWTON_TOLERANCE * scale:

@@ -200,14 +200,24 @@ def residual_segments(runs: Sequence[MeasuredRun], config: SimulationConfig, off
 class Simulator:
     """Band-limited responses of ``runs`` on ``model`` with added elements.
 
-    From rest and with connection elements only, the frequency-domain Newton solver of
+    With connection elements only, the frequency-domain Newton solver of
     :mod:`torchnnm.diagnose.localised` (no time stepping); otherwise, or where it does not converge,
     the RK4 of :func:`simulate_runs`. ``fallbacks`` counts the calls that needed RK4.
+
+    fallback : whether a call where the Newton solver fails falls back to RK4 (the show stage), or
+        raises :class:`~torchnnm.diagnose.localised.NotConverged` (the fits: a candidate whose
+        response has no solution there, a softening spring that lets the structure escape, is a bad
+        candidate, and a time-stepping retry would cost 10-100 times more)
     """
 
-    def __init__(self, model: StructuralModel, runs: Sequence[MeasuredRun], config: SimulationConfig) -> None:
-        self.model, self.runs, self.config = model, list(runs), config
-        self.localised = LocalisedSimulator(model, runs, config.band) if config.initial_state == "rest" else None
+    def __init__(self, model: StructuralModel, runs: Sequence[MeasuredRun], config: SimulationConfig, *,
+                 fallback: bool = True) -> None:
+        self.model, self.runs, self.config, self.fallback = model, list(runs), config, fallback
+        initial = None
+        if config.initial_state == "measured":
+            shapes = near_band_shapes(model, config.band)
+            initial = [measured_initial_state(run, shapes) for run in runs]
+        self.localised = LocalisedSimulator(model, runs, config.band, initial)
         self.fallbacks = 0
         self.calls = 0
 
@@ -217,6 +227,8 @@ class Simulator:
             try:
                 return [torch.as_tensor(s) for s in self.localised.simulate(elements)]
             except NotConverged:
+                if not self.fallback:
+                    raise
                 self.fallbacks += 1
         with torch.no_grad():
             return simulate_runs(with_elements(self.model, elements) if elements else self.model, self.runs,

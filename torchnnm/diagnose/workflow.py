@@ -41,6 +41,8 @@ from .simulate import (
 from .update import write_updated_model
 
 GAP_METRIC = "normalised RMS response error over all runs"
+SHORTLIST_SHARE = 0.1
+"""A screened candidate is fitted only if it explains at least this share of what the best one explains."""
 NONE_FACTOR = 2.0
 """A campaign whose every run the nominal model reproduces to within this factor of the run's noise
 floor has nothing to explain: the answer is ``none``. Beyond it the best explanation is always given."""
@@ -129,7 +131,7 @@ class EstimationResidual:
     def __init__(self, model: StructuralModel, runs: Sequence[MeasuredRun], frf_runs: Sequence[FrfRun],
                  config: SimulationConfig) -> None:
         self.model, self.runs, self.frf_runs, self.config = model, list(runs), list(frf_runs), config
-        self.simulator = Simulator(model, runs, config) if runs else None
+        self.simulator = Simulator(model, runs, config, fallback=False) if runs else None
         parts = [residual_segments(runs, config)]
         offset = int(parts[0].max()) + 1 if parts[0].size else 0
         for run in frf_runs:
@@ -274,7 +276,9 @@ def diagnose(
     none_residual = residual_of([])
     fitted: list[FittedCandidate] = []
     if not at_noise:
-        pool = [h for h in hypotheses if h.type == NONE or h.rss_reduction >= config.min_improvement]
+        best_reduction = max((h.rss_reduction for h in hypotheses), default=0.0)
+        pool = [h for h in hypotheses if h.rss_reduction >= max(config.min_improvement,
+                                                                 SHORTLIST_SHARE * best_reduction)]
         fitted = fit_shortlist(
             model, shortlist(pool, max_types=config.shortlist_types), residual_of, n_pairs=residual_of.n_pairs,
             segments=residual_of.segments, max_iterations=config.shortlist_iterations,
@@ -387,8 +391,8 @@ def diagnose(
             "estimation_gap_per_iteration": final.gaps,
             "method": "Levenberg-Marquardt, forward-difference Jacobian through the simulation; batch-means "
                       f"sandwich covariance over {int(residual_of.segments.max()) + 1} segments"},
-        "simulation": {"calls": residual_of.simulator.calls if residual_of.simulator else 0,
-                       "time_stepping_fallbacks": residual_of.simulator.fallbacks if residual_of.simulator else 0},
+        "simulation": {"estimation_calls": residual_of.simulator.calls if residual_of.simulator else 0,
+                       "time_stepping_fallbacks": simulator.fallbacks if simulator else 0},
         "model": str(model_path), "campaign": str(campaign_path),
         "seconds": time.perf_counter() - started,
     }
