@@ -20,7 +20,7 @@ from torchnnm.diagnose import diagnose
 PRACTICE = Path(os.environ.get("TORCHNNM_PRACTICE_DATA",
                                Path(__file__).resolve().parents[2] / "shared" / "data" / "hidden_effect_practice"))
 CASES = ["none-7", "quad_damping-7", "friction-7", "cubic_soft-7", "cubic_hard-7", "clearance-7", "stiffness_error-7"]
-FAST = {"none-7", "quad_damping-7"}  # in the default run; the others behind the slow marker
+FAST = {"none-7"}  # in the default run; the others behind the slow marker (1-2 min each)
 
 
 def _params():
