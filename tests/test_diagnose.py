@@ -26,7 +26,6 @@ from torchnnm.diagnose.localised import LocalisedSimulator
 from torchnnm.diagnose.measurements import MeasuredRun, band_limit, split_uses
 from torchnnm.elements import ELEMENT_TYPES, CubicSpring, NonlinearDamper, register_element
 from torchnnm.gvt.records import Channel
-from torchnnm.io.campaign import read_campaign
 from torchnnm.model import StructuralModel
 
 MASSES = np.array([1.0, 0.8, 1.2])

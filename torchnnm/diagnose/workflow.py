@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import json
-import math
 import os
 import sys
 import time
@@ -26,13 +25,12 @@ from .fit import FitStatus, fit_parameters
 from .frf_runs import FrfRun, frf_gap, frf_residuals, prepare_frf_runs, screen_frf
 from .measurements import MeasuredRun, prepare_runs, split_uses
 from .report import write_report
-from .screening import METHODS, Hypothesis, choose_method, screen
+from .screening import METHODS, choose_method, screen
 from .select import TIE_T, FittedCandidate, factory_of, fit_shortlist, named, paired_t, shortlist
 from .simulate import (
     INITIAL_STATES,
     SimulationConfig,
     Simulator,
-    gap,
     residual_segments,
     run_gaps,
     weighted_residuals,
