@@ -96,6 +96,23 @@ def shortlist(hypotheses: Sequence[Hypothesis], *, per_type: int = 1, extra_loca
     return chosen
 
 
+def at_location(hypotheses: Sequence[Hypothesis], where: FittedCandidate, fitted: Sequence[FittedCandidate]
+                ) -> list[Hypothesis]:
+    """Every screened type at the location of the fitted candidate ``where`` that is not fitted there yet.
+
+    The fits place an effect better than the screening types it: a type whose best screened location
+    is elsewhere (noise on expanded, unmeasured DOFs) is still a candidate where the best fit sits.
+    """
+    top = _where(where.hypothesis)
+    done = {(c.hypothesis.type, _where(c.hypothesis)) for c in fitted}
+    chosen, seen = [], set()
+    for h in hypotheses:
+        if h.type != NONE and _physical(h) and _where(h) == top and (h.type, top) not in done and h.type not in seen:
+            seen.add(h.type)
+            chosen.append(h)
+    return chosen
+
+
 def _physical(h: Hypothesis) -> bool:
     """A dissipative element (friction, a damper) with a negative amplitude would feed energy in: not a candidate."""
     if h.spec is None:
@@ -167,8 +184,26 @@ def rank(fitted: Sequence[FittedCandidate], segments: np.ndarray) -> list[Fitted
             for c, t, w in zip(ordered, ts, weights)]
 
 
-def named(ranked: Sequence[FittedCandidate]) -> tuple[FittedCandidate, list[FittedCandidate]]:
-    """The candidate to name and the tie set: the fewest-parameter candidate of those within ``TIE_T``."""
+def named(ranked: Sequence[FittedCandidate], segments: np.ndarray,
+          validates: Callable[[FittedCandidate], bool] | None = None
+          ) -> tuple[FittedCandidate, list[FittedCandidate], list[FittedCandidate]]:
+    """The candidate to name, its tie set and the better-ranked candidates it replaced.
+
+    Within ``TIE_T`` of the best, the fewest-parameter candidate is named. ``validates`` (a candidate
+    -> whether it does not make the validation runs worse than the nominal model) rejects an
+    explanation that fits the estimation runs but fails on the levels it was not fitted to (a
+    hardening cubic standing in for a contact that only the top level reaches); the next candidate
+    in the ranking is then tried. When none validates, the best is named and the caller says so.
+    """
+    rejected: list[FittedCandidate] = []
+    pool = list(ranked)
+    while pool:
+        best_cost = pool[0].fit.cost
+        ties = [c for c in pool if c.t_to_best < TIE_T or c.fit.cost == best_cost]
+        choice = min(ties, key=lambda c: (c.n_parameters, c.fit.cost))
+        if validates is None or validates(choice):
+            return choice, ties, rejected
+        rejected.append(choice)
+        pool = rank([c for c in pool if c is not choice], segments)
     ties = [c for c in ranked if c.t_to_best < TIE_T]
-    choice = min(ties, key=lambda c: (c.n_parameters, c.fit.cost))
-    return choice, ties
+    return min(ties, key=lambda c: (c.n_parameters, c.fit.cost)), ties, rejected

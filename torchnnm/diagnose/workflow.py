@@ -21,12 +21,23 @@ from .backbone import BackboneConfig, show_backbone
 from .candidates import LINEAR_DAMPING, LINEAR_STIFFNESS, NONE, Location, connections
 from .excitation import noise_gaps, summarise
 from .find import find_discrepancies
+from .localised import NotConverged
 from .fit import FitStatus, fit_parameters
 from .frf_runs import FrfRun, frf_gap, frf_residuals, prepare_frf_runs, screen_frf
 from .measurements import MeasuredRun, prepare_runs, split_uses
 from .report import write_report
-from .screening import METHODS, choose_method, screen
-from .select import TIE_T, FittedCandidate, factory_of, fit_shortlist, named, paired_t, shortlist
+from .screening import METHODS, Hypothesis, choose_method, screen
+from .select import (
+    TIE_T,
+    FittedCandidate,
+    at_location,
+    factory_of,
+    fit_shortlist,
+    named,
+    paired_t,
+    rank,
+    shortlist,
+)
 from .simulate import (
     INITIAL_STATES,
     SimulationConfig,
@@ -277,11 +288,17 @@ def diagnose(
         best_reduction = max((h.rss_reduction for h in hypotheses), default=0.0)
         pool = [h for h in hypotheses if h.rss_reduction >= max(config.min_improvement,
                                                                  SHORTLIST_SHARE * best_reduction)]
-        fitted = fit_shortlist(
-            model, shortlist(pool, max_types=config.shortlist_types), residual_of, n_pairs=residual_of.n_pairs,
-            segments=residual_of.segments, max_iterations=config.shortlist_iterations,
-            on_fit=lambda h, f: say("name", f"fitted {h.type}@{h.location.name if h.location else h.mode}: "
-                                            f"estimation gap {f.gaps[-1] if f.gaps else float('nan'):.4f} ({f.status.value})"))
+        def fit_all(candidates: list[Hypothesis]) -> list[FittedCandidate]:
+            return fit_shortlist(
+                model, candidates, residual_of, n_pairs=residual_of.n_pairs, segments=residual_of.segments,
+                max_iterations=config.shortlist_iterations,
+                on_fit=lambda h, f: say("name", f"fitted {h.type}@{h.location.name if h.location else h.mode}: "
+                                                f"estimation gap {f.gaps[-1] if f.gaps else float('nan'):.4f} "
+                                                f"({f.status.value})"))
+
+        fitted = fit_all(shortlist(pool, max_types=config.shortlist_types))
+        if fitted:  # second round: every type where the best fit sits
+            fitted = rank(fitted + fit_all(at_location(pool, fitted[0], fitted)), residual_of.segments)
     # 3. Add
     effect: dict[str, Any] = {"type": NONE, "dofs": [], "parameters": {}, "uncertainty": {}}
     added: list[AbstractElement] = []
@@ -294,7 +311,22 @@ def diagnose(
     elif not fitted:
         decision = "no candidate could be fitted (every simulation diverged); the gap is left unexplained"
     else:
-        choice, ties = named(fitted)
+        validation = [r for r in runs if r.use == "validation"]
+        validation_frf = [r for r in frf_runs if r.use == "validation"]
+        check = EstimationResidual(model, validation, validation_frf, sim_config) if validation or validation_frf \
+            else None
+        nominal_validation = check([]) if check is not None else None
+
+        def validates(candidate: FittedCandidate) -> bool:
+            """Not significantly worse than the nominal model on the validation runs (the paired noise test)."""
+            factory, _, _ = factory_of(model, candidate.hypothesis)
+            elements = factory([torch.tensor(float(v), dtype=torch.float64) for v in candidate.fit.values])
+            try:
+                return paired_t(check(elements), nominal_validation, check.segments) < TIE_T
+            except NotConverged:
+                return False
+
+        choice, ties, replaced = named(fitted, residual_of.segments, validates if check is not None else None)
         t_none = paired_t(none_residual, choice.fit.residual, residual_of.segments)
         if not noise or any(f is None for f in noise):
             significant = t_none >= 3.0
@@ -321,8 +353,17 @@ def diagnose(
                             f"{c.hypothesis.type}@{c.hypothesis.location.name if c.hypothesis.location else c.hypothesis.mode}"
                             f" (p {c.probability:.2f})" for c in ties if c is not choice)
                         + " (the fewest-parameter one is named)")
-            decision = (f"accepted: {choice.hypothesis.type} has the lowest estimation gap of the fitted candidates "
-                        f"(probability {choice.probability:.2f}; 'none' is {t_none:.1f} standard errors worse){tie_note}")
+            validated = choice not in replaced
+            replaced_note = "" if validated else (
+                "; no fitted candidate leaves the validation runs closer than the nominal model, so the best on "
+                "the estimation runs is named: the library may lack the law (a contact reached only at some levels?)")
+            replaced_note += "".join(
+                f"; {c.hypothesis.type}@{c.hypothesis.location.name if c.hypothesis.location else c.hypothesis.mode}"
+                " fitted the estimation runs better but made the validation runs worse than the nominal model"
+                for c in replaced if validated)
+            decision = (f"accepted: {choice.hypothesis.type} has the lowest estimation gap of the fitted candidates"
+                        f"{' that validate' if replaced and validated else ''} (probability {choice.probability:.2f}; 'none' is "
+                        f"{t_none:.1f} standard errors worse){tie_note}{replaced_note}")
     say("add", decision)
     comment = (f"Updated by torchnnm diagnose from {model_path.name} and {campaign_path.name}.\n"
                f"Effect: {effect['type']} at {effect.get('connections', effect['dofs'])} ({decision}).")
