@@ -253,14 +253,15 @@ def frf_gap(model: StructuralModel, elements: Sequence[AbstractElement], runs: S
     return float(np.sqrt(residual @ residual / sum(len(run.channels) for run in runs)))
 
 
-def frf_segments(runs: Sequence[FrfRun], offset: int = 0) -> np.ndarray:
-    """Segment id of each row of :func:`frf_residuals`: one segment per run and frequency line (all its
-    channels, real and imaginary parts), the independent draws of the sandwich covariance of
-    :mod:`~torchnnm.diagnose.fit`; ids start at ``offset``."""
+def frf_segments(runs: Sequence[FrfRun], offset: int = 0, lines_per_segment: int = 1) -> np.ndarray:
+    """Segment id of each row of :func:`frf_residuals`: one segment per run and ``lines_per_segment``
+    adjacent frequency lines (all their channels, real and imaginary parts), the independent draws of
+    the sandwich covariance of :mod:`~torchnnm.diagnose.fit`; ids start at ``offset``."""
     parts = []
     for run in runs:
-        parts.append(np.tile(offset + np.arange(run.n_lines), 2 * len(run.channels)))
-        offset += run.n_lines
+        groups = np.arange(run.n_lines) // lines_per_segment
+        parts.append(np.tile(offset + groups, 2 * len(run.channels)))
+        offset += int(groups.max()) + 1
     return np.concatenate(parts) if parts else np.zeros(0, dtype=int)
 
 

@@ -23,7 +23,7 @@ from .excitation import noise_gaps, summarise
 from .find import find_discrepancies
 from .localised import NotConverged
 from .fit import FitStatus, fit_parameters
-from .frf_runs import FrfRun, frf_gap, frf_residuals, prepare_frf_runs, screen_frf
+from .frf_runs import FrfRun, frf_gap, frf_residuals, frf_segments, prepare_frf_runs, screen_frf
 from .measurements import MeasuredRun, prepare_runs, split_uses
 from .report import write_report
 from .screening import METHODS, Hypothesis, choose_method, screen
@@ -141,13 +141,10 @@ class EstimationResidual:
                  config: SimulationConfig) -> None:
         self.model, self.runs, self.frf_runs, self.config = model, list(runs), list(frf_runs), config
         self.simulator = Simulator(model, runs, config, fallback=False) if runs else None
-        parts = [residual_segments(runs, config)]
-        offset = int(parts[0].max()) + 1 if parts[0].size else 0
-        for run in frf_runs:
-            lines = np.arange(run.n_lines) // FRF_LINES_PER_SEGMENT
-            parts.append(offset + np.tile(np.concatenate([lines, lines]), len(run.channels)))
-            offset = int(parts[-1].max()) + 1
-        self.segments = np.concatenate(parts).astype(int)
+        time_segments = residual_segments(runs, config)
+        offset = int(time_segments.max()) + 1 if time_segments.size else 0
+        self.segments = np.concatenate([time_segments, frf_segments(frf_runs, offset, FRF_LINES_PER_SEGMENT)]
+                                       ).astype(int)
         self.n_pairs = sum(len(r.channels) for r in runs) + sum(len(r.channels) for r in frf_runs)
 
     def __call__(self, elements: Sequence[AbstractElement]) -> np.ndarray:
