@@ -41,8 +41,10 @@ def _sweep(t: np.ndarray, amplitude: float, f0: float = 3.0, f1: float = 30.0, d
     return amplitude * np.sin(phase) * np.sin(0.5 * np.pi * ramp) ** 2 * (t < duration)
 
 
-def _scipy_response(k3: float, c2: float, amplitude: float, fs: float, n: int) -> np.ndarray:
-    """Accelerations (3, n) of the chain with a cubic spring 1-2 and a quadratic damper 3-ground, DOP853."""
+def _scipy_response(k3: float, c2: float, amplitude: float, fs: float, n: int,
+                    initial: np.ndarray | None = None) -> np.ndarray:
+    """Accelerations (3, n) of the chain with a cubic spring 1-2 and a quadratic damper 3-ground, DOP853,
+    from rest or from ``initial`` ``[x; v]`` (6,)."""
     minv = 1.0 / MASSES
 
     def rhs(t, z):
@@ -54,7 +56,8 @@ def _scipy_response(k3: float, c2: float, amplitude: float, fs: float, n: int) -
         return np.concatenate([v, minv * (f - STIFFNESS @ x - DAMPING @ v - nl)])
 
     t = np.arange(n) / fs
-    solution = scipy.integrate.solve_ivp(rhs, (0.0, t[-1]), np.zeros(6), method="DOP853", t_eval=t, rtol=1e-10,
+    solution = scipy.integrate.solve_ivp(rhs, (0.0, t[-1]), np.zeros(6) if initial is None else initial,
+                                         method="DOP853", t_eval=t, rtol=1e-10,
                                          atol=1e-13, max_step=1.0 / fs)
     z = solution.y
     accelerations = np.stack([rhs(ti, z[:, i])[3:] for i, ti in enumerate(t)], axis=1)
@@ -90,6 +93,28 @@ def test_localised_simulator_matches_scipy_dop853_with_a_cubic_spring_and_a_quad
     error = np.linalg.norm(simulated - measured) / np.linalg.norm(measured)
     assert effect > 0.2  # the nonlinearity changes the response by more than 20 %
     assert error < 1e-3  # ten times below the 1 % noise of a campaign
+
+
+def test_a_fitted_initial_state_recovers_a_record_cut_from_a_moving_structure():
+    """A linear record from a state that is not rest (DOP853): simulated from rest the start is
+    wrong; with ``initial_state="fitted"`` the near-band modes' free response is fitted and the
+    response matches to the band-limiting error."""
+    from torchnnm.diagnose.simulate import SimulationConfig, Simulator, gap
+
+    fs, n, band = 256.0, 2048, (3.0, 40.0)
+    initial = np.array([2e-4, -1e-4, 3e-4, 0.02, 0.01, -0.03])  # [m, m/s]
+    accelerations = _scipy_response(0.0, 0.0, 1.0, fs, n, initial)
+    force = _sweep(np.arange(n) / fs, 1.0)
+    run = _run(accelerations, force, fs, band)
+    model = StructuralModel(torch.as_tensor(np.diag(MASSES)), torch.as_tensor(STIFFNESS), [], dof_labels=LABELS,
+                            damping=torch.as_tensor(DAMPING))
+    assert np.all((model.linear_modes().freq_hz > band[0]) & (model.linear_modes().freq_hz < band[1]))
+    gaps = {}
+    for state in ("rest", "fitted"):
+        config = SimulationConfig(band, initial_state=state)
+        gaps[state] = gap(Simulator(model, [run], config, fallback=False)(), [run], config)
+    assert gaps["rest"] > 0.1  # the free response is a large part of the record
+    assert gaps["fitted"] < 1e-4
 
 
 def test_excited_band_and_noise_floor_of_a_known_signal():

@@ -29,8 +29,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                         help="seconds at the start of each run left out of the comparison (default 0)")
     parser.add_argument("--initial-state", choices=INITIAL_STATES, default="rest",
                         help="state each run is simulated from: 'rest' (records that start before the "
-                             "excitation; default) or 'measured' (the first reconstructed state, on the modes "
-                             "near the band)")
+                             "excitation; default), 'measured' (the first reconstructed state, on the modes "
+                             "near the band) or 'fitted' (the near-band modes' free response fitted to each "
+                             "record)")
     parser.add_argument("--location", action="append", metavar="DOF[,DOF][;DOF[,DOF]...]",
                         help="candidate location, one DOF label (to ground) or two comma-separated; several "
                              "such connections separated by ';' are a group of identical joints sharing one "

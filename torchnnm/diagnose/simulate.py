@@ -5,7 +5,9 @@ The force as recorded is resampled by FFT to the RK4 half steps, the model is in
 from the run's initial state, and the sensor channels are read out and band-limited like the
 measurement.
 
-Initial state: ``"rest"`` (the default: a GVT record starts before the excitation) or
+Initial state: ``"rest"`` (the default: a GVT record starts before the excitation),
+``"fitted"`` (the free response of the near-band modes fitted to the record by linear least squares,
+:mod:`torchnnm.diagnose.free_response`: for records cut from a longer test) or
 ``"measured"``, the state reconstructed from the band-limited channels at the first sample, projected
 onto the model's modes within 5 % of the band. The projection matters: a mode outside the band has
 no measured content, and the full inverse of the mode-shape matrix amplifies the noise by its
@@ -25,12 +27,12 @@ import torch
 from ..elements import AbstractElement
 from ..gvt.integrate import integrate_sampled
 from ..model import StructuralModel
+from .free_response import BAND_MARGIN, add_fitted_free_response, free_response_basis
 from .localised import LocalisedSimulator, NotConverged, supported
 from .measurements import MeasuredRun
 
 DTYPE = torch.float64
-INITIAL_STATES = ("rest", "measured")
-BAND_MARGIN = 0.05  # modes within this relative distance of the band carry a measured initial state
+INITIAL_STATES = ("rest", "measured", "fitted")
 
 
 @dataclass(frozen=True)
@@ -40,7 +42,7 @@ class SimulationConfig:
     band : analysis band [Hz] (measurement and simulation band-limited alike)
     substeps : RK4 steps per sample interval
     transient : seconds at the start of each run left out of the gap (initial-state mismatch)
-    initial_state : ``"rest"`` or ``"measured"`` (module docstring)
+    initial_state : ``"rest"``, ``"measured"`` or ``"fitted"`` (module docstring)
     """
 
     band: tuple[float, float]
@@ -218,18 +220,29 @@ class Simulator:
             shapes = near_band_shapes(model, config.band)
             initial = [measured_initial_state(run, shapes) for run in runs]
         self.localised = LocalisedSimulator(model, runs, config.band, initial)
+        # The nominal model's near-band modes: a candidate changes them little, and one basis keeps
+        # the fits comparable.
+        self.free_bases = ([free_response_basis(model, run, config.band) for run in runs]
+                           if config.initial_state == "fitted" else None)
         self.fallbacks = 0
         self.calls = 0
 
     def __call__(self, elements: Sequence[AbstractElement] = ()) -> list[torch.Tensor]:
         self.calls += 1
+        signals = None
         if self.localised is not None and supported(self.model, elements):
             try:
-                return [torch.as_tensor(s) for s in self.localised.simulate(elements)]
+                signals = [torch.as_tensor(s) for s in self.localised.simulate(elements)]
             except NotConverged:
                 if not self.fallback:
                     raise
                 self.fallbacks += 1
-        with torch.no_grad():
-            return simulate_runs(with_elements(self.model, elements) if elements else self.model, self.runs,
-                                 self.config)
+        if signals is None:
+            with torch.no_grad():
+                signals = simulate_runs(with_elements(self.model, elements) if elements else self.model, self.runs,
+                                        self.config)
+        if self.free_bases is None:
+            return signals
+        return [torch.as_tensor(add_fitted_free_response(s.numpy(), run, basis,
+                                                         int(round(self.config.transient * run.sample_rate))))
+                for s, run, basis in zip(signals, self.runs, self.free_bases)]

@@ -64,9 +64,10 @@ class DiagnoseConfig:
     band : analysis band [Hz]; default: the band every run's force excites
         (:mod:`torchnnm.diagnose.excitation`)
     substeps : RK4 steps per sample; transient : seconds left out at the start of each run
-    initial_state : ``"rest"`` (records that start before the excitation) or ``"measured"`` (records
-        cut from a longer test: the first reconstructed state on the modes near the band), see
-        :mod:`torchnnm.diagnose.simulate`
+    initial_state : ``"rest"`` (records that start before the excitation), ``"measured"`` (records
+        cut from a longer test: the first reconstructed state on the modes near the band) or
+        ``"fitted"`` (the near-band modes' free response fitted to each record: cut records with
+        fewer sensors than near-band modes), see :mod:`torchnnm.diagnose.simulate`
     screening : residual the candidates are ranked on, ``"output"``, ``"equation"`` or ``"auto"``
         (:func:`torchnnm.diagnose.screening.choose_method`)
     locations : candidate locations, each 1 or 2 DOF labels (a connection) or a tuple of such connections
