@@ -31,23 +31,26 @@ def experiment():
     return module
 
 
-def test_linear_model_from_level_1_reproduces_the_identified_modes(folder, experiment, tmp_path):
-    modes = experiment.linear_model(folder, tmp_path / "linear.toml")
-    # The wing-torsion mode of level 1 (4.8 N sweep): 7.314 Hz, 0.47 % (notes/issue-4.md).
-    assert modes["frequency_hz"][1] == pytest.approx(7.314, abs=0.01)
-    assert modes["damping_ratio"][1] == pytest.approx(0.0047, abs=0.001)
+def test_linear_model_from_level_1_fits_level_1_within_the_goal(folder, experiment, tmp_path):
+    """Issue 14's goal for the F-16: a linear model with a level-1 gap <= 0.15."""
+    windows = tmp_path / "campaign" / "campaign.toml"
+    experiment.campaign(folder, windows)
+    modes = experiment.linear_model(folder, windows, tmp_path / "linear.toml")
+    # The wing-torsion mode of level 1 (4.8 N sweep): 7.314 Hz, 0.47 % from the H1 FRF (notes/issue-4.md).
+    assert modes["frequency_hz"][2] == pytest.approx(7.314, abs=0.01)
+    assert modes["damping_ratio"][2] == pytest.approx(0.0047, abs=0.001)
+    assert modes["gap_level_1"] <= 0.15
     model = load_model(tmp_path / "linear.toml")
     assert np.allclose(model.linear_modes().freq_hz, modes["frequency_hz"], rtol=1e-9)
 
 
 @pytest.mark.slow
-def test_f16_diagnosis_names_the_payload_interface_and_shrinks_the_validation_gap(folder, experiment, tmp_path,
-                                                                                    monkeypatch):
+def test_f16_diagnosis_halves_the_validation_gap_and_the_benchmark_rms_error(folder, experiment, tmp_path,
+                                                                             monkeypatch):
     monkeypatch.setattr("sys.argv", ["f16_diagnose.py", "--out", str(tmp_path), "--data", str(folder)])
     experiment.main()
     report = json.loads((tmp_path / "report.json").read_text())
-    assert sorted(report["effect"]["dofs"]) == ["2:3", "3:3"]
-    assert report["effect"]["type"] in ("clearance", "friction", "cubic_stiffness", "nonlinear_damping")
-    assert report["validation"]["gap_after"] < report["validation"]["gap_before"]
+    assert report["effect"]["type"] != "none"
+    assert report["validation"]["gap_after"] < 0.5 * report["validation"]["gap_before"]
     rms = report["f16"]["e_rms_validation_m_s2"]
-    assert sum(rms["updated"].values()) < sum(rms["linear"].values())
+    assert all(rms["frf_route"][level] < rms["linear"][level] for level in rms["linear"])

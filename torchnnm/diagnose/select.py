@@ -24,14 +24,19 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..elements import ELEMENT_TYPES, AbstractElement
+from ..elements import ELEMENT_TYPES, AbstractElement, ElementSpecError
 from ..model import StructuralModel
 from .candidates import LINEAR_DAMPING, LINEAR_STIFFNESS, NONE, LinearSpring, ModalDampingChange, build_elements
 from .fit import FitResult, FitStatus, fit_parameters
+from .localised import NotConverged
 from .screening import Hypothesis
 
 TIE_T = 2.0
 """Paired cost difference, in standard errors, below which two fitted candidates are tied."""
+START_SCALES = (1.0, 0.1, 0.01)
+"""Scalings of the screened amplitude tried as a fit's start; the lowest cost starts Levenberg-Marquardt.
+The screening's linear estimate can overshoot by orders of magnitude where its residual is not the
+response gap (a swept resonance whose passage has moved), and LM only descends from its start."""
 
 ElementFactory = Callable[[list[torch.Tensor]], list[AbstractElement]]
 
@@ -163,12 +168,28 @@ def fit_shortlist(
         def residual(values: np.ndarray, factory: ElementFactory = factory) -> np.ndarray:
             return residual_of(factory([torch.tensor(float(v), dtype=torch.float64) for v in values]))
 
-        fit = fit_parameters(residual, initial, n_pairs=n_pairs, segments=segments, max_iterations=max_iterations)
+        fit = fit_parameters(residual, best_start(residual, initial), n_pairs=n_pairs, segments=segments,
+                             max_iterations=max_iterations)
         if on_fit is not None:
             on_fit(hypothesis, fit)
         if fit.status != FitStatus.DIVERGED:
             fitted.append(FittedCandidate(hypothesis, tuple(keys), fit))
     return rank(fitted, segments)
+
+
+def best_start(residual: Callable[[np.ndarray], np.ndarray], initial: Sequence[float]) -> list[float]:
+    """``initial`` with its first (amplitude) entry scaled by the ``START_SCALES`` entry of lowest cost."""
+    best, best_cost = list(initial), np.inf
+    for scale in START_SCALES:
+        trial = [initial[0] * scale, *initial[1:]]
+        try:
+            r = residual(np.asarray(trial, dtype=float))
+        except (ElementSpecError, NotConverged):
+            continue
+        cost = float(r @ r) if np.all(np.isfinite(r)) else np.inf
+        if cost < best_cost:
+            best, best_cost = trial, cost
+    return best
 
 
 def rank(fitted: Sequence[FittedCandidate], segments: np.ndarray) -> list[FittedCandidate]:

@@ -308,7 +308,13 @@ def diagnose(
                     "there is nothing to explain")
     elif not fitted:
         decision = "no candidate could be fitted (every simulation diverged); the gap is left unexplained"
-    else:
+    elif not (useful := rank([c for c in fitted if c.fit.cost < float(none_residual @ none_residual)],
+                             residual_of.segments)):
+        decision = (f"no fitted candidate lowers the estimation gap below the nominal model's "
+                    f"({residual_of.gap(none_residual):.4f}; best {fitted[0].hypothesis.type}: "
+                    f"{residual_of.gap(fitted[0].fit.residual):.4f}): the gap is left unexplained, the library "
+                    "may lack the law")
+    else:  # only candidates that beat the nominal model on the estimation runs explain anything
         validation = [r for r in runs if r.use == "validation"]
         validation_frf = [r for r in frf_runs if r.use == "validation"]
         check = EstimationResidual(model, validation, validation_frf, sim_config) if validation or validation_frf \
@@ -324,7 +330,7 @@ def diagnose(
             except NotConverged:
                 return False
 
-        choice, ties, replaced = named(fitted, residual_of.segments, validates if check is not None else None)
+        choice, ties, replaced = named(useful, residual_of.segments, validates if check is not None else None)
         t_none = paired_t(none_residual, choice.fit.residual, residual_of.segments)
         if not noise or any(f is None for f in noise):
             significant = t_none >= 3.0
