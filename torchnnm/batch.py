@@ -55,6 +55,9 @@ class BranchTask:
     resume: bool = False
 
 
+INTERRUPTED = "interrupted (Ctrl-C) before this branch finished; resume with --resume"
+
+
 @dataclass(frozen=True)
 class BranchOutcome:
     """What a worker reports back. ``seconds``: compute time in this session; ``error``: traceback."""
@@ -130,19 +133,41 @@ def run_experiment(
     """
     run_dir = experiment.output.dir.resolve()
     specs = experiment.branches()
-    prepare_run_dir(experiment, run_dir, resume=resume)
-    tasks = [BranchTask(experiment, spec, run_dir, resume) for spec in specs]
     address = scheduler or experiment.batch.scheduler or None
-    directories = {spec.name: branch_dir(run_dir, spec.name) for spec in specs}
-    board = progress if progress is not None else ProgressBoard(list(directories), experiment.continuation.stop,
-                                                                enabled=False)
-    with CsvWatcher(board, directories):
-        if address is None and experiment.batch.workers == 0:
-            outcomes = [_guarded(task, report) for task in tasks]
-        else:
-            outcomes = _run_on_dask(tasks, address, experiment.batch.workers, report)
-    write_index(run_dir, experiment, outcomes)
-    return RunResult(run_dir, tuple(outcomes))
+    # Connect before anything is written: a scheduler that is not there leaves no folder behind.
+    client, cluster = (None, None) if address is None and experiment.batch.workers == 0 else \
+        _connect(address, experiment.batch.workers)
+    try:
+        prepare_run_dir(experiment, run_dir, resume=resume)
+        tasks = [BranchTask(experiment, spec, run_dir, resume) for spec in specs]
+        directories = {spec.name: branch_dir(run_dir, spec.name) for spec in specs}
+        board = progress if progress is not None else ProgressBoard(list(directories), experiment.continuation.stop,
+                                                                    enabled=False)
+        arrived: dict[str, BranchOutcome] = {}
+
+        def collect(outcome: BranchOutcome) -> None:
+            arrived[outcome.name] = outcome
+            if report is not None:
+                report(outcome)
+
+        try:
+            with CsvWatcher(board, directories):
+                if client is None:
+                    outcomes = [_guarded(task, collect) for task in tasks]
+                else:
+                    outcomes = _run_on_dask(client, tasks, collect)
+        except KeyboardInterrupt:
+            # Every point is already in its branch folder; the index says which branches finished.
+            write_index(run_dir, experiment, [arrived.get(spec.name) or
+                                              BranchOutcome(spec.name, INTERRUPTED, False, 0.0, 0) for spec in specs])
+            raise
+        write_index(run_dir, experiment, outcomes)
+        return RunResult(run_dir, tuple(outcomes))
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
 
 
 def prepare_run_dir(experiment: ExperimentConfig, run_dir: Path, *, resume: bool) -> None:
@@ -151,6 +176,8 @@ def prepare_run_dir(experiment: ExperimentConfig, run_dir: Path, *, resume: bool
     A fresh run refuses a folder that already holds one; a resumed run requires the stored config
     to match the current one (``[batch]`` settings aside, they do not change results).
     """
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ValueError(f"output.dir {run_dir}: is a file, not a folder")
     record_path = run_dir / "experiment.json"
     config = json.loads(json.dumps(experiment.resolved()))
     if record_path.is_file():
@@ -220,41 +247,45 @@ def _guarded(task: BranchTask, report: Callable[[BranchOutcome], None] | None) -
     return outcome
 
 
-def _run_on_dask(
-    tasks: Sequence[BranchTask], address: str | None, workers: int,
-    report: Callable[[BranchOutcome], None] | None,
-) -> list[BranchOutcome]:
+CONNECT_TIMEOUT_S = 10
+
+
+def _connect(address: str | None, workers: int):  # noqa: ANN202 - distributed's types stay optional
+    """A Dask client on ``address``, or on a local cluster of ``workers`` processes; ``(client, cluster)``."""
     try:
-        from distributed import Client, LocalCluster, as_completed
+        from distributed import Client, LocalCluster
     except ImportError:
         raise ImportError("parallel batch runs need Dask: pip install distributed "
                           "(or run the branches one by one: batch.workers = 0)") from None
-
-    cluster = None
     if address is None:
         cluster = LocalCluster(n_workers=max(workers, 1), threads_per_worker=1, processes=True,
                                host="127.0.0.1", dashboard_address=None)
-        client = Client(cluster)
-    else:
-        client = Client(address)
+        return Client(cluster), cluster
     try:
-        futures = client.map(run_branch, list(tasks), pure=False)
-        names = {future.key: task.spec.name for future, task in zip(futures, tasks)}
-        outcomes: dict[str, BranchOutcome] = {}
-        for future in as_completed(futures):
-            name = names[future.key]
-            try:
-                outcome = future.result()
-            except Exception:  # noqa: BLE001 - a failed branch is reported, the others go on
-                outcome = BranchOutcome(name, "failed", False, 0.0, 0, traceback.format_exc())
-            outcomes[name] = outcome
-            if report is not None:
-                report(outcome)
-        return [outcomes[task.spec.name] for task in tasks]
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        return Client(address, timeout=CONNECT_TIMEOUT_S), None
+    except (OSError, TimeoutError, ValueError) as err:
+        raise ConnectionError(f"no Dask scheduler answers at {address!r} within {CONNECT_TIMEOUT_S} s ({err}); "
+                              "start one (dask scheduler) or leave --scheduler / batch.scheduler out to run "
+                              "on local workers") from None
+
+
+def _run_on_dask(client, tasks: Sequence[BranchTask],  # noqa: ANN001
+                 report: Callable[[BranchOutcome], None] | None) -> list[BranchOutcome]:
+    from distributed import as_completed
+
+    futures = client.map(run_branch, list(tasks), pure=False)
+    names = {future.key: task.spec.name for future, task in zip(futures, tasks)}
+    outcomes: dict[str, BranchOutcome] = {}
+    for future in as_completed(futures):
+        name = names[future.key]
+        try:
+            outcome = future.result()
+        except Exception:  # noqa: BLE001 - a failed branch is reported, the others go on
+            outcome = BranchOutcome(name, "failed", False, 0.0, 0, traceback.format_exc())
+        outcomes[name] = outcome
+        if report is not None:
+            report(outcome)
+    return [outcomes[task.spec.name] for task in tasks]
 
 
 def _differences(stored: dict, current: dict, *, ignore: Sequence[str]) -> list[str]:

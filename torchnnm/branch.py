@@ -230,6 +230,71 @@ def read_branch(directory: str | Path) -> Branch:
     )
 
 
+NUMERIC_COLUMNS = ("point", "energy", "freq_hz", "period")
+NPZ_KEYS = ("z0", "period", "energy", "freq_hz", "arclength", "tangent", "scaling")
+
+
+def store_problems(directory: str | Path) -> list[str]:
+    """What is damaged in the branch store of ``directory`` (empty when it can be resumed).
+
+    Checked: ``branch.csv`` with its header and numbers in the core columns, ``branch.npz`` with
+    every array, ``run.json`` readable, and both files holding the same points (a run killed
+    between the CSV row and the npz leaves one row more in the CSV: that is repaired, not damage).
+    """
+    directory = Path(directory)
+    csv_path, npz_path, meta_path = directory / "branch.csv", directory / "branch.npz", directory / "run.json"
+    problems: list[str] = []
+    rows = None
+    if not csv_path.is_file():
+        problems.append("branch.csv is missing")
+    else:
+        try:
+            header, body = _complete_rows(csv_path)
+        except (OSError, UnicodeDecodeError, csv.Error) as err:
+            problems.append(f"branch.csv cannot be read ({err})")
+        else:
+            missing = [c for c in NUMERIC_COLUMNS if c not in header]
+            if missing:
+                problems.append(f"branch.csv has no header with the columns {list(NUMERIC_COLUMNS)} (missing {missing})")
+            else:
+                rows = len(body)
+                for number, row in enumerate(body, start=2):
+                    bad = [c for c in NUMERIC_COLUMNS if not _is_number(row[header.index(c)])]
+                    if bad:
+                        problems.append(f"branch.csv line {number}: column {bad[0]!r} is not a number "
+                                        f"({row[header.index(bad[0])]!r})")
+                        break
+    points = None
+    if not npz_path.is_file():
+        problems.append("branch.npz is missing")
+    else:
+        try:
+            with np.load(npz_path) as archive:
+                absent = [k for k in NPZ_KEYS if k not in archive.files]
+                points = len(archive["period"]) if "period" in archive.files else None
+        except (OSError, ValueError, EOFError) as err:
+            problems.append(f"branch.npz cannot be read ({err})")
+        else:
+            if absent:
+                problems.append(f"branch.npz lacks {absent}")
+    if rows is not None and points is not None and not 0 <= rows - points <= 1:
+        problems.append(f"branch.csv holds {rows} points and branch.npz {points}")
+    if meta_path.is_file():
+        try:
+            json.loads(meta_path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+            problems.append(f"run.json cannot be read ({err})")
+    return problems
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def truncate_csv(directory: str | Path) -> Branch:
     """Rewrite ``branch.csv`` to exactly the points :func:`read_branch` accepts, and return them.
 

@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import argparse
+import enum
 import math
 import sys
 from collections.abc import Callable, Sequence
@@ -22,7 +23,7 @@ from pathlib import Path
 import torch
 
 from .batch import BranchOutcome, run_experiment
-from .branch import read_branch
+from .branch import read_branch, store_problems
 from .compare import compare_runs
 from .diagnose import command as diagnose_command
 from .continuation import BranchPoint, ContinuationConfig, StepSizeConfig, StopConfig
@@ -38,11 +39,40 @@ from .progress import ProgressBoard
 from .tensorboard_log import BranchLogger
 
 
+class ExitCode(enum.IntEnum):
+    """What the ``torchnnm`` command returns."""
+
+    OK = 0
+    FAILED = 1  # the computation ran and did not produce what was asked (no point, a failed branch)
+    BAD_INPUT = 2  # an argument or input file is wrong: the message names it
+    CONNECTION = 69  # a service (the Dask scheduler) is not available (sysexits EX_UNAVAILABLE)
+    IO_ERROR = 74  # a file could not be read or written (sysexits EX_IOERR)
+    INTERRUPTED = 130  # Ctrl-C: what was computed is kept
+
+
 def _positive(text: str) -> float:
     value = float(text)
     if not value > 0 or math.isnan(value):
         raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
     return value
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return value
+
+
+def _written(*paths: Path) -> str:
+    """``"wrote a, b"`` for the paths that exist, and what was not written."""
+    done = [str(p) for p in paths if p.is_file()]
+    missing = [p.name for p in paths if not p.is_file()]
+    return ("wrote " + ", ".join(done) if done else "wrote nothing") + \
+        (f" (not written: {', '.join(missing)})" if missing and done else "")
 
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -65,7 +95,8 @@ def _build_parser() -> argparse.ArgumentParser:
     backbone.add_argument("--max-points", type=int, default=500, help="stop after this many points")
     backbone.add_argument("--tol", type=_positive, default=1e-6, help="Newton tolerance on ||H||/||z0||")
     backbone.add_argument("--max-iterations", type=int, default=8, help="Newton iterations per step")
-    backbone.add_argument("--ds", type=_positive, default=0.05, help="first relative step")
+    backbone.add_argument("--ds", type=_positive, default=None,
+                          help="first relative step (default 0.05, within --ds-min and --ds-max)")
     backbone.add_argument("--ds-min", type=_positive, default=1e-5, help="smallest relative step")
     backbone.add_argument("--ds-max", type=_positive, default=0.25, help="largest relative step")
     backbone.add_argument("--max-turn", type=_positive, default=30.0,
@@ -82,7 +113,7 @@ def _build_parser() -> argparse.ArgumentParser:
                           help="modal_splitting: condense the modes above this frequency statically [Hz]")
     backbone.add_argument("--drift-tol", type=_positive, default=1e-4,
                           help="largest trivial-multiplier drift at which events are detected")
-    backbone.add_argument("--threads", type=int, default=1, help="torch threads (1 is steadiest here)")
+    backbone.add_argument("--threads", type=_positive_int, default=1, help="torch threads (1 is steadiest here)")
     backbone.add_argument("--quiet", action="store_true", help="no per-point progress lines")
     backbone.add_argument("--follow-tongues", action="store_true",
                           help="follow the branch bifurcating at every located branch point (k:1 tongues) "
@@ -99,6 +130,8 @@ def _build_parser() -> argparse.ArgumentParser:
                                "ratio to the NNM, to find k:1 internal resonances narrower than a step (0: off)")
     backbone.add_argument("--resume", action="store_true",
                           help="continue the branch stored in --out from its last point")
+    backbone.add_argument("--overwrite", action="store_true",
+                          help="replace the branch stored in --out (its branch files and tongue folders)")
     backbone.add_argument("--logdir", type=Path, default=None,
                           help="write TensorBoard events to LOGDIR/<model>_mode<K>/")
 
@@ -123,13 +156,19 @@ def _build_parser() -> argparse.ArgumentParser:
 
 
 def _resolve_model(text: str) -> Path:
+    """An existing file first, then a built-in example of that name (said so), else a clear error."""
     path = Path(text)
-    if path.exists() or text.endswith(".toml"):
+    if path.is_file():
         return path
-    try:
-        return example_path(text)
-    except KeyError as err:
-        raise ModelFileError(text, "(file)", f"no such file, and {err.args[0]}") from None
+    if text in list_examples():
+        resolved = example_path(text)
+        print(f"torchnnm: model '{text}' is the built-in example {resolved}"
+              + (f" (the folder ./{text} is not a model file)" if path.is_dir() else ""), flush=True)
+        return resolved
+    if path.is_dir():
+        raise ModelFileError(text, "(file)", "is a folder, not a model file (give the .toml file inside it)")
+    raise ModelFileError(text, "(file)", f"no such file, and no built-in example of that name "
+                                         f"(examples: {', '.join(list_examples())})")
 
 
 def _progress(point: BranchPoint) -> None:
@@ -144,7 +183,9 @@ def _run_backbone(args: argparse.Namespace) -> int:
     config = ContinuationConfig(
         newton=NewtonConfig(tol=args.tol, max_iterations=args.max_iterations,
                             reuse_final_jacobian=args.reuse_final_jacobian),
-        step=StepSizeConfig(ds=args.ds, ds_min=min(args.ds_min, args.ds), ds_max=max(args.ds_max, args.ds)),
+        # One rule with `run`: 0 < ds_min <= ds <= ds_max, else StepSizeConfig says which is wrong.
+        step=StepSizeConfig(ds=args.ds if args.ds is not None else min(max(StepSizeConfig.ds, args.ds_min), args.ds_max),
+                            ds_min=args.ds_min, ds_max=args.ds_max),
         stop=StopConfig(energy_max=args.energy_max, energy_min=args.energy_min,
                         freq_min_hz=args.freq_min, freq_max_hz=args.freq_max, max_points=args.max_points),
         max_turn_deg=args.max_turn,
@@ -168,7 +209,8 @@ def _run_backbone(args: argparse.Namespace) -> int:
         hooks.append(board.point_callback(name) if board.enabled else _progress)
     logger = None
     if args.logdir is not None:
-        stored = read_branch(args.out) if args.resume and (args.out / "branch.csv").is_file() else None
+        stored = (read_branch(args.out) if args.resume and (args.out / "branch.csv").is_file()
+                  and not store_problems(args.out) else None)
         if stored is not None and len(stored):
             logger = BranchLogger.resume(args.logdir / name, stored, label=name)
         else:
@@ -184,15 +226,16 @@ def _run_backbone(args: argparse.Namespace) -> int:
         result = compute_branch(model, mode=args.mode, config=config, integrator=integrator,
                                 phase=args.phase, energy_start=args.energy_start, out=args.out,
                                 on_point=each_point if hooks else None, resume=args.resume,
-                                follow_tongues=args.tongue_points if args.follow_tongues else 0)
+                                follow_tongues=args.tongue_points if args.follow_tongues else 0,
+                                overwrite=args.overwrite)
         stop_reason = result.stop_reason
     finally:
         board.close()
         if logger is not None:
             logger.close(stop_reason)
     print(result.summary())
-    print(f"wrote {args.out / 'branch.csv'}, {args.out / 'branch.npz'}, {args.out / 'fep.png'}")
-    return 0 if result.points or result.n_resumed else 1
+    print(_written(args.out / "branch.csv", args.out / "branch.npz", args.out / "fep.png"))
+    return ExitCode.OK if result.points or result.n_resumed else ExitCode.FAILED
 
 
 def _run_experiment(args: argparse.Namespace) -> int:
@@ -214,9 +257,8 @@ def _run_experiment(args: argparse.Namespace) -> int:
                             progress=board)
     for outcome in result.failed:
         print(f"torchnnm: branch {outcome.name} failed:\n{outcome.error}", file=sys.stderr)
-    print(f"wrote {result.run_dir / 'index.csv'}, {result.run_dir / 'fep.png'}, "
-          f"{result.run_dir / 'experiment.json'}")
-    return 1 if result.failed else 0
+    print(_written(result.run_dir / "index.csv", result.run_dir / "fep.png", result.run_dir / "experiment.json"))
+    return ExitCode.FAILED if result.failed else ExitCode.OK
 
 
 def _run_compare(args: argparse.Namespace) -> int:
@@ -225,18 +267,31 @@ def _run_compare(args: argparse.Namespace) -> int:
     result = compare_runs(args.run_a, args.run_b, n_energies=args.energies, plot=args.plot)
     print(f"A = {args.run_a}\nB = {args.run_b}")
     print(result.table())
-    print(f"wrote {args.plot}")
-    return 0 if result.differences else 1
+    print(_written(args.plot))
+    return ExitCode.OK if result.differences else ExitCode.FAILED
+
+
+def _interrupted(args: argparse.Namespace) -> str:
+    """One line on what Ctrl-C left and how to go on."""
+    if args.command == "backbone":
+        stored = args.out / "branch.csv"
+        n = len(read_branch(args.out)) if stored.is_file() else 0
+        return (f"interrupted: {n} points kept in {stored}; continue with the same command and --resume"
+                if n else f"interrupted before the first point; nothing was stored in {args.out}")
+    if args.command == "run":
+        return (f"interrupted: every computed point is kept and index.csv lists the finished branches; continue "
+                f"with: torchnnm run {args.experiment} --resume")
+    return "interrupted"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``torchnnm`` command."""
+    """Entry point of the ``torchnnm`` command; returns an :class:`ExitCode`."""
     args = _build_parser().parse_args(argv)
     try:
         if args.command == "examples":
             for name in list_examples():
                 print(f"{name}\t{example_path(name)}")
-            return 0
+            return ExitCode.OK
         if args.command == "run":
             return _run_experiment(args)
         if args.command == "compare":
@@ -244,9 +299,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "diagnose":
             return diagnose_command.run(args)
         return _run_backbone(args)
+    except KeyboardInterrupt:
+        print(f"torchnnm: {_interrupted(args)}", file=sys.stderr)
+        return ExitCode.INTERRUPTED
+    except ConnectionError as err:
+        print(f"torchnnm: error: {err}", file=sys.stderr)
+        return ExitCode.CONNECTION
     except (ModelFileError, ValueError, FileNotFoundError) as err:
         print(f"torchnnm: error: {err}", file=sys.stderr)
-        return 2
+        return ExitCode.BAD_INPUT
+    except OSError as err:  # a folder where a file is wanted, no permission, disk full, ...
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"torchnnm: error: {where}{err.strerror or err}", file=sys.stderr)
+        return ExitCode.IO_ERROR
 
 
 if __name__ == "__main__":

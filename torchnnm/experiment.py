@@ -264,6 +264,11 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
         raise ExperimentConfigError(path, "(file)", "experiment config not found") from None
     except tomllib.TOMLDecodeError as err:
         raise ExperimentConfigError(path, "(syntax)", f"not valid TOML: {err}") from None
+    except UnicodeDecodeError as err:
+        raise ExperimentConfigError(path, "(file)", f"not a UTF-8 text file (byte {err.start}: {err.reason}); an "
+                                                    "experiment config is TOML text") from None
+    except IsADirectoryError:
+        raise ExperimentConfigError(path, "(file)", "is a folder, not an experiment config") from None
     schema = _schema()
     unknown = sorted(set(document) - set(schema))
     if unknown:

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from .integrators.base import state_scale
+from .integrators.base import IntegrationError, state_scale
 from .shooting import ShootingEvaluation, ShootingProblem
 
 
@@ -90,7 +90,7 @@ class CorrectionResult:
     """
 
     converged: bool
-    evaluation: ShootingEvaluation
+    evaluation: ShootingEvaluation | None  # None when not even the guess could be integrated
     iterations: int
     residual_history: tuple[float, ...]
     n_rhs_evals: int
@@ -150,7 +150,10 @@ def correct(
     """
     history: list[float] = []
     n_rhs = 0
-    evaluation = problem.evaluate(z0, period)
+    try:
+        evaluation = problem.evaluate(z0, period)
+    except IntegrationError as err:
+        return CorrectionResult(False, None, 0, (), n_rhs, f"the guess could not be integrated: {err}")
     n_rhs += evaluation.flow.n_rhs_evals
     for iteration in range(config.max_iterations + 1):
         residual = evaluation.relative_residual
@@ -182,14 +185,19 @@ def correct(
         if not period > 0:
             return CorrectionResult(False, evaluation, iteration + 1, tuple(history), n_rhs,
                                     f"the correction made the period non-positive ({period:.3g} s)")
-        if config.reuse_final_jacobian:
-            trial = problem.evaluate(z0, period, jacobian_of=evaluation)
-            n_rhs += trial.flow.n_rhs_evals
-            if trial.relative_residual < config.tol and abs(float(_scaled_residual(trial, scaling)[-1])) < config.tol:
-                history.append(trial.relative_residual)
-                return CorrectionResult(True, trial, iteration + 1, tuple(history), n_rhs,
-                                        "converged (Jacobian of the last iterate kept)")
-        evaluation = problem.evaluate(z0, period)
+        try:
+            if config.reuse_final_jacobian:
+                trial = problem.evaluate(z0, period, jacobian_of=evaluation)
+                n_rhs += trial.flow.n_rhs_evals
+                if trial.relative_residual < config.tol and \
+                        abs(float(_scaled_residual(trial, scaling)[-1])) < config.tol:
+                    history.append(trial.relative_residual)
+                    return CorrectionResult(True, trial, iteration + 1, tuple(history), n_rhs,
+                                            "converged (Jacobian of the last iterate kept)")
+            evaluation = problem.evaluate(z0, period)
+        except IntegrationError as err:
+            return CorrectionResult(False, evaluation, iteration + 1, tuple(history), n_rhs,
+                                    f"iterate {iteration + 1} could not be integrated: {err}")
         n_rhs += evaluation.flow.n_rhs_evals
     return CorrectionResult(False, evaluation, config.max_iterations, tuple(history), n_rhs,
                             f"no convergence in {config.max_iterations} iterations "

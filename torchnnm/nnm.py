@@ -1,6 +1,7 @@
 """High-level entry point: compute an NNM branch from a linear mode and store it as it goes."""
 from __future__ import annotations
 
+import shutil
 import time
 from collections.abc import Callable, Collection
 from dataclasses import dataclass, field, replace
@@ -10,7 +11,7 @@ from typing import Literal
 import numpy as np
 import torch
 
-from .branch import BranchWriter, read_branch, resume_state
+from .branch import BranchWriter, read_branch, resume_state, store_problems
 from .continuation import (
     BranchPoint,
     Continuation,
@@ -25,7 +26,8 @@ from .flow import Flow
 from .integrators import AbstractIntegrator, TorchdiffeqIntegrator
 from .integrators.base import state_scale
 from .model import StructuralModel
-from .newton import UnknownScaling
+from .fingerprint import fingerprint_changes, model_fingerprint
+from .newton import NewtonConfig, UnknownScaling
 from .events import read_events_csv, write_events_csv
 from .plotting import CloseUp, FepCurve, FepMarker, plot_fep
 from .shooting import AbstractPhaseCondition, OrthogonalPhase, ShootingProblem, VelocityPhase
@@ -125,9 +127,12 @@ def _with_floquet(state: ContinuationState, model: StructuralModel,
     return replace(state, point=replace(point, floquet=floquet))
 
 
-def _branch_meta(model: StructuralModel, mode: int, phase: str, integrator: AbstractIntegrator) -> dict:
+def _branch_meta(model: StructuralModel, mode: int, phase: str, integrator: AbstractIntegrator,
+                 newton: NewtonConfig) -> dict:
     return {"model": model.name, "mode": mode, "phase": phase, "n_dofs": model.n_dofs,
             "dof_labels": list(model.dof_labels), "integrator": repr(integrator),
+            "fingerprint": {**model_fingerprint(model), "integrator": repr(integrator),
+                            "newton": repr(newton)},
             "stop_reason": None, "complete": False}
 
 
@@ -138,6 +143,46 @@ def _check_resumable(out: Path, stored_meta: dict, meta: dict) -> None:
                 f"{out}: cannot resume: the folder holds a branch with {key}={stored_meta[key]!r}, "
                 f"this run asks for {key}={meta[key]!r}; use another output folder"
             )
+    changed = fingerprint_changes(stored_meta.get("fingerprint", {}), meta["fingerprint"])
+    if changed:
+        raise ValueError(f"{out}: cannot resume: the stored branch was computed with other "
+                         f"{', '.join(changed)} (fingerprint in {out / 'run.json'}); resuming would mix two models "
+                         "in one branch. Use another output folder, or --overwrite without --resume to start again")
+
+
+BRANCH_FILES = ("branch.csv", "branch.npz", "run.json", "events.csv", "fep.png")
+
+
+def _prepare_folder(out: Path, *, resume: bool, overwrite: bool) -> bool:
+    """Check ``out`` before anything is written; ``True`` when a stored branch is to be continued.
+
+    Refuses to replace a stored branch unless ``overwrite`` (then the branch files and its
+    ``tongue_*`` folders are removed, nothing else), and to resume a damaged one.
+    """
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: is a file, not a folder")
+    held = [name for name in BRANCH_FILES[:3] if (out / name).exists()]
+    if not held:
+        return False
+    if resume:
+        if not (out / "branch.npz").exists() and (out / "branch.csv").is_file() \
+                and len((out / "branch.csv").read_text().splitlines()) <= 1:
+            return False  # stopped before its first point: nothing stored to continue or to lose
+        problems = store_problems(out)
+        if problems:
+            raise ValueError(f"{out}: cannot resume: the stored branch is damaged: {'; '.join(problems)}. Nothing "
+                             "was changed; move the folder aside, or pass --overwrite without --resume to start "
+                             "again")
+        return True
+    if not overwrite:
+        raise ValueError(f"{out} already holds a branch ({', '.join(held)}); pass --resume to continue it, "
+                         "--overwrite to replace it, or choose another --out")
+    for name in BRANCH_FILES:
+        (out / name).unlink(missing_ok=True)
+    for tongue in out.glob("tongue_*"):
+        if tongue.is_dir():
+            shutil.rmtree(tongue)
+    return False
 
 
 def compute_branch(
@@ -155,6 +200,7 @@ def compute_branch(
     tongue_ratios: Collection[int] | None = None,
     tongue_config: ContinuationConfig | None = None,
     start: StartGuess | None = None,
+    overwrite: bool = False,
 ) -> BranchResult:
     """Continue the NNM branch of linear mode ``mode`` (1-based) until a stop criterion.
 
@@ -186,12 +232,12 @@ def compute_branch(
         raise ValueError(f"start: give either energy_start or a start orbit of mode {mode}, "
                          f"not energy_start={energy_start} with a start of mode {start.mode}")
     problem = ShootingProblem(Flow(model, integrator), make_phase(phase, start, model))
-    meta = _branch_meta(model, mode, phase, integrator)
+    meta = _branch_meta(model, mode, phase, integrator, config.newton)
     writer, state, n_resumed, watch_origin = None, None, 0, None
     if out is not None:
         out = Path(out)
-        existing = read_branch(out) if resume and (out / "branch.csv").is_file() else None
-        if existing is not None and len(existing) > 0:
+        existing = read_branch(out) if _prepare_folder(out, resume=resume, overwrite=overwrite) else None
+        if existing is not None:
             _check_resumable(out, existing.meta, meta)
             writer = BranchWriter(out, scaling=existing.scaling, meta=meta, append=True,
                                   extra_columns=STABILITY_COLUMNS)

@@ -5,6 +5,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 import torch
 
 from ..model import DTYPE, StructuralModel
@@ -38,6 +39,12 @@ def linear_mode_start(
     """
     modes = model.linear_modes()
     n = model.n_dofs
+    eigenvalues = scipy.linalg.eigvalsh(model.stiffness.numpy(), model.mass.numpy())  # omega^2 [1/s^2]
+    lowest = float(eigenvalues[0])
+    if lowest < -1e-8 * float(np.abs(eigenvalues).max()):
+        raise ValueError(f"model '{model.name}': the stiffness matrix is not positive semi-definite (lowest "
+                         f"eigenvalue of M^-1 K: {lowest:.3g} 1/s^2): the linear structure is unstable, it has "
+                         "no vibration modes; check the sign and the entries of 'stiffness'")
     if not 1 <= mode <= n:
         raise ValueError(f"mode must be between 1 and {n} (1-based, ascending frequency), got {mode}")
     omega = float(modes.omega[mode - 1])

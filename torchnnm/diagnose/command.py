@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from .screening import METHODS
 from .simulate import INITIAL_STATES
@@ -60,6 +61,9 @@ def parse_location(text: str) -> tuple:
 def run(args: argparse.Namespace) -> int:
     """Run the diagnosis for parsed ``args``; returns the exit status (2 for invalid input)."""
     locations = tuple(parse_location(item) for item in args.location) if args.location else None
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        print(f"torchnnm diagnose: error: --out {args.out}: is a file, not a folder", file=sys.stderr)
+        return 2
     try:
         config = DiagnoseConfig(
             band=None if args.band is None else (args.band[0], args.band[1]), substeps=args.substeps,

@@ -52,7 +52,6 @@ class LinearResponse:
         near = (modes.freq_hz >= 0.95 * band[0]) & (modes.freq_hz <= 1.05 * band[1]) & (omega > 0)
         ratios = np.diag(modal_damping)[near] / (2.0 * omega[near]) if near.any() else np.zeros(0)
         decay_rates = ratios * omega[near]
-        record = n_samples / sample_rate
         tail = DECAY / decay_rates.min() if decay_rates.size and decay_rates.min() > 0 else np.inf
         self.n_samples, self.sample_rate, self.band = n_samples, sample_rate, band
         self.n_fft = int(n_samples + min(np.ceil(tail * sample_rate), MAX_PADDING * n_samples))

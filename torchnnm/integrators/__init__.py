@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from .base import AbstractIntegrator, Propagation
+from .base import AbstractIntegrator, IntegrationError, Propagation
 from .modal_splitting import ModalSplittingIntegrator
 from .torchdiffeq_solver import TorchdiffeqIntegrator
 
@@ -36,6 +36,7 @@ register_integrator(ModalSplittingIntegrator)
 __all__ = [
     "AbstractIntegrator",
     "INTEGRATORS",
+    "IntegrationError",
     "ModalSplittingIntegrator",
     "Propagation",
     "TorchdiffeqIntegrator",

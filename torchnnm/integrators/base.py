@@ -30,6 +30,17 @@ import torch
 from ..model import StructuralModel
 
 
+ESCAPE_FACTOR = 1e3
+"""A state this many times the orbit's scale (:func:`state_scale`) has left any periodic orbit near
+the guess: the integration stops there instead of following a blow-up to step underflow."""
+
+
+class IntegrationError(RuntimeError):
+    """One period could not be integrated: step underflow, a non-finite state, the state leaving
+    ``ESCAPE_FACTOR`` times the orbit's scale, or too many steps. The corrector treats it as a
+    failed guess (a rejected step), never as the end of the run."""
+
+
 @dataclass(frozen=True)
 class Propagation:
     """What an integrator returns for one period.

@@ -42,7 +42,7 @@ import torch
 
 from ..elements import ConnectionElement
 from ..model import StructuralModel
-from .base import AbstractIntegrator, Propagation, check_fractions
+from .base import AbstractIntegrator, IntegrationError, Propagation, check_fractions
 
 _FIXED_POINT_ITERATIONS = 12
 # kicks per block of the tangent propagation: the (m, 2n) tangents are read and updated once per
@@ -381,7 +381,10 @@ class ModalSplittingIntegrator(AbstractIntegrator):
                     dd = kick.tangent_deformation(dq @ data.coupling.T, stiffness)
                     dq = dq - (dd * stiffness) @ kick.response
                 images = torch.cat([dq @ data.shapes.T, dp @ data.shapes.T], dim=-1)
-        return Propagation(torch.stack(outputs), images, kick.evaluations + 1, velocity_end)
+        states = torch.stack(outputs)
+        if not bool(torch.isfinite(states).all()) or (images is not None and not bool(torch.isfinite(images).all())):
+            raise IntegrationError("modal_splitting: the state is not finite over the period (the orbit blows up)")
+        return Propagation(states, images, kick.evaluations + 1, velocity_end)
 
     @staticmethod
     def _physical(kick: _Kick, data: _ModalData, q: torch.Tensor, p: torch.Tensor,

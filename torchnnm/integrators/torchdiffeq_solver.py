@@ -8,7 +8,7 @@ import torch
 import torchdiffeq
 
 from ..model import StructuralModel
-from .base import AbstractIntegrator, Propagation, check_fractions, state_scale
+from .base import ESCAPE_FACTOR, AbstractIntegrator, IntegrationError, Propagation, check_fractions, state_scale
 
 _ADAPTIVE = {"dopri8", "dopri5", "bosh3", "fehlberg2", "adaptive_heun"}
 _FIXED = {"euler", "midpoint", "heun2", "heun3", "rk4", "explicit_adams", "implicit_adams"}
@@ -63,8 +63,12 @@ class TorchdiffeqIntegrator(AbstractIntegrator):
             raise ValueError("tangents can only be propagated with an unbatched z0 of shape (2n,)")
         scale = state_scale(model, z0, period)
         evaluations = [0]
+        bound = ESCAPE_FACTOR * scale
 
         def field_scaled(z: torch.Tensor) -> torch.Tensor:
+            if not bool((z.abs() <= bound).all()):  # also catches NaN
+                raise IntegrationError(f"the state left {ESCAPE_FACTOR:g} x the orbit's scale (the orbit escapes "
+                                       "or blows up)")
             return period * model.vector_field(z)
 
         if tangents is None:
@@ -105,9 +109,14 @@ class TorchdiffeqIntegrator(AbstractIntegrator):
                 interval = torch.stack([start, end])
                 if self.method not in _FIXED:
                     options["step_t"] = interval[1:]
-                y = torchdiffeq.odeint(
-                    rhs, y, interval, rtol=self.rtol, atol=atol, method=self.method, options=options
-                )[-1]
+                try:
+                    y = torchdiffeq.odeint(
+                        rhs, y, interval, rtol=self.rtol, atol=atol, method=self.method, options=options
+                    )[-1]
+                except AssertionError as err:  # torchdiffeq's "underflow in dt", "max_num_steps exceeded"
+                    raise IntegrationError(f"{self.method}: {err}") from None
+                if not bool(torch.isfinite(y).all()):
+                    raise IntegrationError(f"{self.method}: the state is not finite after t = {float(end):.3g} T")
                 outputs.append(y)
         solution = torch.stack(outputs)
         if tangents is None:

@@ -101,9 +101,12 @@ def read_campaign(path: str | Path, *, dof_labels: Sequence[str] | None = None) 
     if not path.is_file():
         raise CampaignError(path, "(file)", "manifest not found")
     try:
-        document = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        document = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as err:
         raise CampaignError(path, "(syntax)", f"not valid TOML: {err}") from None
+    except UnicodeDecodeError as err:
+        raise CampaignError(path, "(file)", f"not a UTF-8 text file (byte {err.start}: {err.reason}); a campaign "
+                                            "manifest is TOML text") from None
     header = document.get("campaign", {})
     if not isinstance(header, dict):
         raise CampaignError(path, "[campaign]", "must be a table with 'name'")
@@ -114,6 +117,8 @@ def read_campaign(path: str | Path, *, dof_labels: Sequence[str] | None = None) 
     runs = []
     for number, table in enumerate(tables):
         where = f"run[{number}]"
+        if not isinstance(table, dict):
+            raise CampaignError(path, where, f"must be a [[run]] table with 'file' and 'kind', got {table!r}")
         unknown = sorted(set(table) - _RUN_KEYS)
         if unknown:
             raise CampaignError(path, f"{where}.{unknown[0]}", f"unknown key; allowed: {sorted(_RUN_KEYS)}")

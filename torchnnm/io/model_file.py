@@ -51,6 +51,11 @@ def read_toml(path: Path) -> dict[str, Any]:
             return tomllib.load(handle)
     except tomllib.TOMLDecodeError as err:
         raise ModelFileError(path, "(syntax)", f"not valid TOML: {err}") from None
+    except UnicodeDecodeError as err:
+        raise ModelFileError(path, "(file)", f"not a UTF-8 text file (byte {err.start}: {err.reason}); a model "
+                                             "file is TOML text") from None
+    except IsADirectoryError:
+        raise ModelFileError(path, "(file)", "is a folder, not a model file") from None
 
 
 def load_model(path: str | Path) -> StructuralModel:
@@ -114,6 +119,9 @@ def read_elements(path: Path, tables: Any, labels: list[str]) -> list[AbstractEl
     elements = []
     for number, spec in enumerate(tables):
         where = f"nonlinearity[{number}]"
+        if not isinstance(spec, dict):
+            raise ModelFileError(path, where, f"must be a table with 'type' and 'dofs' ([[nonlinearity]]), "
+                                              f"got {spec!r}")
 
         def resolve_dof(label: str, key: str, where: str = where) -> int:
             if label not in index:
