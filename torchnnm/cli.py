@@ -117,7 +117,8 @@ def _build_parser() -> argparse.ArgumentParser:
     backbone.add_argument("--quiet", action="store_true", help="no per-point progress lines")
     backbone.add_argument("--follow-tongues", action="store_true",
                           help="follow the branch bifurcating at every located branch point (k:1 tongues) "
-                               "and store it in OUT/tongue_K/")
+                               "and store it in OUT/tongue_N/ (N = 1, 2, ... in the order found; its run.json "
+                               "records the k:1 ratio)")
     backbone.add_argument("--tongue-points", type=int, default=60,
                           help="points per followed tongue (with --follow-tongues)")
     backbone.add_argument("--no-detection", action="store_true",
@@ -167,7 +168,7 @@ def _resolve_model(text: str) -> Path:
         return resolved
     if path.is_dir():
         raise ModelFileError(text, "(file)", "is a folder, not a model file (give the .toml file inside it)")
-    raise ModelFileError(text, "(file)", f"no such file, and no built-in example of that name "
+    raise ModelFileError(text, "(file)", f"file not found, and no built-in example of that name "
                                          f"(examples: {', '.join(list_examples())})")
 
 

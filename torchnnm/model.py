@@ -142,6 +142,13 @@ class StructuralModel(torch.nn.Module):
             accel = accel - self.nonlinear_force(x, v) @ self.mass_inverse
         return accel
 
+    def conservative_part(self) -> StructuralModel:
+        """This model without viscous damping and without its dissipative elements: the system whose
+        periodic orbits are the NNMs (the solvers ignore ``C`` already; a dissipative element
+        would make every orbit decay)."""
+        return StructuralModel(self.mass, self.stiffness, [e for e in self.elements if e.conservative],
+                               dof_labels=self.dof_labels, name=self.name)
+
     def vector_field(self, z: torch.Tensor) -> torch.Tensor:
         """State derivative ``g(z) = [v; x'']`` (seed Eq. 4), shape ``(..., 2n)``."""
         x, v = z.split(self.n_dofs, dim=-1)

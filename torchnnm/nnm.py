@@ -52,6 +52,7 @@ class BranchResult:
     out: Path | None = field(default=None)
     n_resumed: int = 0
     tongues: list[SwitchedBranch] = field(default_factory=list)
+    left_out: tuple[str, ...] = ()  # dissipative elements of the model, not part of the conservative NNM
 
     @property
     def energy(self) -> np.ndarray:
@@ -67,6 +68,11 @@ class BranchResult:
 
     def summary(self) -> str:
         """Human-readable multi-line summary of the branch."""
+        note = ("the conservative NNM: left out the dissipative " + ", ".join(self.left_out) + "\n"
+                if self.left_out else "")
+        return note + self._points_summary()
+
+    def _points_summary(self) -> str:
         resumed = f" after {self.n_resumed} stored points" if self.n_resumed else ""
         if not self.points:
             if self.n_resumed:
@@ -226,13 +232,17 @@ def compute_branch(
     velocity phase condition.
     """
     integrator = integrator if integrator is not None else TorchdiffeqIntegrator()
+    left_out = tuple(f"{e.type_name} ({e.extra_repr()})" for e in model.elements if not e.conservative)
+    fingerprinted = model
+    if left_out:  # the NNM is a periodic orbit of the conservative part
+        model = model.conservative_part()
     if start is None:
         start = linear_mode_start(model, mode, energy=energy_start)
     elif energy_start is not None or start.mode != mode:
         raise ValueError(f"start: give either energy_start or a start orbit of mode {mode}, "
                          f"not energy_start={energy_start} with a start of mode {start.mode}")
     problem = ShootingProblem(Flow(model, integrator), make_phase(phase, start, model))
-    meta = _branch_meta(model, mode, phase, integrator, config.newton)
+    meta = {**_branch_meta(fingerprinted, mode, phase, integrator, config.newton), "left_out": list(left_out)}
     writer, state, n_resumed, watch_origin = None, None, 0, None
     if out is not None:
         out = Path(out)
@@ -279,7 +289,7 @@ def compute_branch(
         tongues = list(_follow_tongues(continuation, events, tongue_config or config, follow_tongues, out, meta))
     seconds = time.perf_counter() - began
     result = BranchResult(points, stop_reason, start, seconds,
-                          sum(p.n_rhs_evals for p in points), out, n_resumed, tongues)
+                          sum(p.n_rhs_evals for p in points), out, n_resumed, tongues, left_out)
     if out is not None and (points or n_resumed):
         plot_branch_folder(out, title=f"{model.name}: NNM of mode {mode}")
     return result
@@ -293,7 +303,8 @@ def _follow_tongues(
     out: Path | None,
     meta: dict,
 ) -> list[SwitchedBranch]:
-    """Follow the branches switched onto at located branch points, storing each in ``out/tongue_K``."""
+    """Follow the branches switched onto at located branch points, storing each in ``out/tongue_N``
+    (N = 1, 2, ... in the order found; its ``run.json`` records the k:1 ``ratio``)."""
     writers: dict[int, BranchWriter] = {}
     scaling = parent.scaling.vector.numpy() if parent.scaling is not None else None
 
@@ -317,7 +328,9 @@ def _follow_tongues(
                 writers[tongue.number].write_meta(stop_reason=tongue.stop_reason, complete=True,
                                                   branch_point_energy=tongue.event.energy,
                                                   event=tongue.event.detail, side=tongue.side,
-                                                  tongue_mode=tongue.event.mode)
+                                                  tongue_mode=tongue.event.mode,
+                                                  ratio=(resonance_ratio(parent.problem.model, tongue.event)
+                                                         if tongue.event.mode is not None else None))
     finally:
         for writer in writers.values():
             writer.close()

@@ -8,6 +8,7 @@ import numpy as np
 import scipy.linalg
 import torch
 
+from ..elements import ConnectionElement
 from ..model import DTYPE, StructuralModel
 
 #: Default start: the nonlinear forces are this fraction of the linear ones on the mode shape.
@@ -53,6 +54,7 @@ def linear_mode_start(
     shape = torch.as_tensor(modes.shapes[:, mode - 1], dtype=DTYPE)
     phase_dof = int(np.argmax(np.abs(modes.shapes[:, mode - 1])))
     if energy is None:
+        _check_touched(model, shape, mode, omega)
         amplitude = _amplitude_for_ratio(model, shape, NONLINEARITY_RATIO)
         energy = 0.5 * (amplitude * omega) ** 2
     else:
@@ -63,6 +65,26 @@ def linear_mode_start(
         shape = -shape
     z0 = torch.cat([amplitude * shape, torch.zeros(n, dtype=DTYPE)])
     return StartGuess(mode, z0, 2.0 * math.pi / omega, float(energy), phase_dof)
+
+
+UNTOUCHED = 1e-8
+"""A connection deformation below this fraction of the mode shape's largest entry is round-off: the
+mode does not deform the element (a symmetric mode across a spring on the symmetry plane)."""
+
+
+def _check_touched(model: StructuralModel, shape: torch.Tensor, mode: int, omega: float) -> None:
+    """Refuse a default start on a mode that deforms none of the connection elements: the energy
+    where the nonlinear force reaches a share of the linear one would be set by round-off
+    (5.5e44 J was seen), and the NNM is the linear mode at every energy."""
+    connections = [e for e in model.elements if isinstance(e, ConnectionElement)]
+    if not connections or len(connections) != len(model.elements):
+        return
+    largest = max(abs(float(e.localisation @ shape)) for e in connections)
+    if largest < UNTOUCHED * float(shape.abs().max()):
+        raise ValueError(f"mode {mode} ({omega / 2 / math.pi:.6g} Hz) does not deform any nonlinear element "
+                         f"(largest deformation {largest:.2g} of the shape's {float(shape.abs().max()):.2g}): its "
+                         "NNM is the linear mode at every energy, so there is nothing to continue; pick another "
+                         "mode, or give --energy-start to continue it anyway")
 
 
 def _amplitude_for_ratio(model: StructuralModel, shape: torch.Tensor, ratio: float) -> float:

@@ -103,8 +103,7 @@ class BackboneCurve:
 
 def conservative_part(model: StructuralModel) -> StructuralModel:
     """``model`` without viscous damping and without its dissipative (non-conservative) elements."""
-    return StructuralModel(model.mass, model.stiffness, [e for e in model.elements if e.conservative],
-                           dof_labels=model.dof_labels, name=model.name)
+    return model.conservative_part()
 
 
 def _integrator(model: StructuralModel, config: BackboneConfig) -> AbstractIntegrator:
