@@ -237,3 +237,13 @@ def test_an_orbit_that_escapes_is_a_failed_guess_not_a_crash():
     result = correct(problem, z0, 2 * np.pi, scaling=UnknownScaling(torch.ones(2, dtype=torch.float64), 2 * np.pi),
                      config=NewtonConfig())
     assert not result.converged and "could not be integrated" in result.message
+
+
+def test_a_high_start_energy_that_lands_on_another_family_is_refused(tmp_path, capsys):
+    """twodof mode 1 from 10 J converges onto an out-of-phase, harmonic-2 orbit (the issue's
+    x0 = (0.764, -0.684)); it must not be stored as mode 1."""
+    code = main(["backbone", "twodof", "--mode", "1", "--energy-start", "10", "--energy-max", "20", "--quiet",
+                 "--no-detection", "--out", str(tmp_path / "b")])
+    assert code == ExitCode.FAILED
+    assert "another family" in capsys.readouterr().out
+    assert not (tmp_path / "b" / "branch.npz").exists()

@@ -138,6 +138,9 @@ class Continuation:
                 return
             tangent = self._tangent(first.evaluation, scaling, previous=None)
             point = self._point(first, 0, tangent, 0.0, 0.0, first.n_rhs_evals, 0, scaling)
+            self.stop_reason = _other_family(self.problem.model, z0, point)
+            if self.stop_reason is not None:
+                return
             yield point
             state = ContinuationState(point, config.step.ds, scaling)
         else:
@@ -460,6 +463,26 @@ class Continuation:
         if point.index + 1 >= stop.max_points:
             return f"max_points={stop.max_points} reached"
         return None
+
+
+START_MAC = 0.5
+"""Smallest mass-weighted MAC between the start guess's displacement and the first converged orbit's:
+below it the corrector has left the guessed family (a high start energy on another NNM)."""
+
+
+def _other_family(model, guess: torch.Tensor, point: BranchPoint) -> str | None:  # noqa: ANN001
+    """Why the first point is not on the guessed branch, or ``None``: its shape (MAC against the
+    guess) or its harmonic (a start is the branch's fundamental, harmonic 1)."""
+    n = model.n_dofs
+    a, b = guess[:n], point.z0[:n]
+    mass_a, mass_b = model.mass.mv(a), model.mass.mv(b)
+    denominator = float((a @ mass_a) * (b @ mass_b))
+    mac = float((a @ mass_b) ** 2) / denominator if denominator > 0 else 1.0
+    if mac < START_MAC or point.harmonic != 1:
+        return (f"the first point converged onto another family of orbits (MAC {mac:.2f} with the start's "
+                f"shape, limit {START_MAC}; harmonic {point.harmonic}, expected 1) at {point.energy:.4g} J: "
+                "start at a lower energy (the default) and let the continuation go up")
+    return None
 
 
 def _merge_fold_crossings(events: list[Event], tol: float) -> list[Event]:
