@@ -148,7 +148,8 @@ def _build_parser() -> argparse.ArgumentParser:
     compare = commands.add_parser("compare", help="overlay the FEPs of two runs, print frequency differences")
     compare.add_argument("run_a", type=Path, help="run folder (index.csv) or branch folder (branch.csv)")
     compare.add_argument("run_b", type=Path, help="run folder or branch folder")
-    compare.add_argument("--plot", type=Path, default=Path("compare_fep.png"), help="overlay plot (PNG)")
+    compare.add_argument("--plot", type=Path, default=None,
+                         help="overlay plot with the points and a difference panel (PNG; default: none)")
     compare.add_argument("--energies", type=int, default=8, help="matching energies per branch")
 
     diagnose_command.add_parser(commands)
@@ -268,7 +269,7 @@ def _run_compare(args: argparse.Namespace) -> int:
     result = compare_runs(args.run_a, args.run_b, n_energies=args.energies, plot=args.plot)
     print(f"A = {args.run_a}\nB = {args.run_b}")
     print(result.table())
-    print(_written(args.plot))
+    print(_written(args.plot) if args.plot is not None else "no plot written (give --plot FILE.png)")
     return ExitCode.OK if result.differences else ExitCode.FAILED
 
 

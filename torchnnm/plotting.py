@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -120,6 +121,32 @@ def plot_fep(
         zoom.set_xlabel("Energy [J] (log scale)")
         zoom.set_title(close_up.title)
         main.indicate_inset_zoom(zoom, edgecolor="0.4")
+    return save_figure(figure, path)
+
+
+def plot_comparison(pairs: Sequence[tuple[FepCurve, FepCurve, Any]], path: str | Path, *, title: str = "") -> Path:
+    """Two runs' branches with their points marked (A circles, B crosses), and below them the
+    relative frequency difference ``(f_B - f_A) / f_A`` at the common energies of each pair
+    (``pairs``: curve A, curve B and the :class:`~torchnnm.compare.BranchDifference`)."""
+    figure, (top, bottom) = plt.subplots(2, 1, figsize=(7.0, 6.5), dpi=120, sharex=True,
+                                         gridspec_kw={"height_ratios": [2, 1]})
+    for number, (a, b, difference) in enumerate(pairs):
+        colour = f"C{number % 10}"
+        top.plot(a.energy, a.freq_hz, "-o", color=colour, markersize=3, markerfacecolor="none", label=a.label)
+        top.plot(b.energy, b.freq_hz, "--x", color=colour, markersize=4, label=b.label)
+        if difference.energy.size:
+            bottom.plot(difference.energy, difference.difference_hz / difference.freq_a_hz, "-o", color=colour,
+                        markersize=3)
+            bottom.axhspan(-difference.interpolation_bound, difference.interpolation_bound, color=colour, alpha=0.1)
+    top.set_xscale("log")
+    top.set_ylabel("Frequency [Hz]")
+    top.grid(True, which="both", alpha=0.3)
+    top.legend(fontsize=8)
+    if title:
+        top.set_title(title)
+    bottom.set_xlabel("Energy [J] (log scale)")
+    bottom.set_ylabel("(f_B - f_A) / f_A")
+    bottom.grid(True, which="both", alpha=0.3)
     return save_figure(figure, path)
 
 
