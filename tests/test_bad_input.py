@@ -247,3 +247,30 @@ def test_a_high_start_energy_that_lands_on_another_family_is_refused(tmp_path, c
     assert code == ExitCode.FAILED
     assert "another family" in capsys.readouterr().out
     assert not (tmp_path / "b" / "branch.npz").exists()
+
+
+def test_a_full_disk_stops_the_run_with_the_points_before_it_kept_and_resumable(tmp_path, capsys, monkeypatch):
+    """A failing write (ENOSPC at the third point) ends the run with exit 74 and the message; the
+    two points before it stay a valid store that --resume continues."""
+    import errno
+
+    from torchnnm.branch import BranchWriter, read_branch, store_problems
+
+    original = BranchWriter.append
+    calls = [0]
+
+    def failing(self, point, extra=None):  # noqa: ANN001
+        calls[0] += 1
+        if calls[0] == 3:
+            raise OSError(errno.ENOSPC, "No space left on device", str(self.directory / "branch.npz"))
+        return original(self, point, extra)
+
+    out = tmp_path / "b"
+    argv = ["backbone", "twodof", "--mode", "1", "--energy-max", "0.05", "--quiet", "--no-detection", "--out", str(out)]
+    monkeypatch.setattr(BranchWriter, "append", failing)
+    assert main(argv) == ExitCode.IO_ERROR
+    assert "No space left on device" in capsys.readouterr().err
+    assert store_problems(out) == [] and len(read_branch(out)) == 2
+    monkeypatch.setattr(BranchWriter, "append", original)
+    assert main([*argv, "--resume"]) == ExitCode.OK
+    assert len(read_branch(out)) > 2
