@@ -18,6 +18,7 @@ import torch
 from ..events import Event, Probe, detect, locate
 from ..floquet import FloquetResult, floquet_analysis
 from ..integrators.base import state_scale
+from ..model import StructuralModel
 from ..newton import CorrectionResult, UnknownScaling, correct, correct_at_period, scaled_jacobian
 from ..resonance import ResonanceWatch, locate_resonance
 from ..shooting import ShootingEvaluation, ShootingProblem
@@ -470,7 +471,7 @@ START_MAC = 0.5
 below it the corrector has left the guessed family (a high start energy on another NNM)."""
 
 
-def _other_family(model, guess: torch.Tensor, point: BranchPoint) -> str | None:  # noqa: ANN001
+def _other_family(model: StructuralModel, guess: torch.Tensor, point: BranchPoint) -> str | None:
     """Why the first point is not on the guessed branch, or ``None``: its shape (MAC against the
     guess) or its harmonic (a start is the branch's fundamental, harmonic 1)."""
     n = model.n_dofs
