@@ -24,7 +24,7 @@ from torchnnm.flow import Flow
 from torchnnm.shooting import ShootingProblem, VelocityPhase
 
 LINEAR_1DOF = '[model]\nname = "one"\nmass = [[1.0]]\nstiffness = [[1.0]]\ndofs = ["1:1"]\n'
-QUICK = ["--mode", "1", "--energy-max", "0.02", "--quiet", "--no-detection"]
+QUICK = ["--mode", "1", "--energy-max", "0.001", "--quiet", "--no-detection", "--rtol", "1e-7"]
 
 
 def _hashes(folder: Path) -> dict[str, str]:
@@ -266,7 +266,7 @@ def test_a_full_disk_stops_the_run_with_the_points_before_it_kept_and_resumable(
         return original(self, point, extra)
 
     out = tmp_path / "b"
-    argv = ["backbone", "twodof", "--mode", "1", "--energy-max", "0.05", "--quiet", "--no-detection", "--out", str(out)]
+    argv = ["backbone", "twodof", *QUICK, "--out", str(out)]
     monkeypatch.setattr(BranchWriter, "append", failing)
     assert main(argv) == ExitCode.IO_ERROR
     assert "No space left on device" in capsys.readouterr().err
