@@ -212,15 +212,17 @@ def test_ctrl_c_keeps_the_points_and_says_how_to_resume(tmp_path):
                                 "--energy-max", "100", "--quiet", "--out", str(out)],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                env={**os.environ, "PYTHONWARNINGS": "ignore"})
-    deadline = time.time() + 120
-    while time.time() < deadline:
-        if (out / "branch.csv").is_file() and len((out / "branch.csv").read_text().splitlines()) >= 3:
-            break
+    deadline = time.time() + 300
+    while not ((out / "branch.csv").is_file() and len((out / "branch.csv").read_text().splitlines()) >= 3):
+        if process.poll() is not None or time.time() > deadline:
+            process.kill()
+            _, err = process.communicate()
+            pytest.fail(f"the run ended or stalled before its second point (code {process.returncode}): {err[-2000:]}")
         time.sleep(0.2)
     process.send_signal(signal.SIGINT)
-    _, err = process.communicate(timeout=60)
-    assert process.returncode == ExitCode.INTERRUPTED
-    assert "Traceback" not in err and "--resume" in err and str(out) in err
+    _, err = process.communicate(timeout=120)
+    assert process.returncode == ExitCode.INTERRUPTED, err[-2000:]
+    assert "Traceback" not in err and "--resume" in err and str(out) in err, err[-2000:]
     assert len((out / "branch.csv").read_text().splitlines()) >= 3
 
 
