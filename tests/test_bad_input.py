@@ -206,12 +206,16 @@ def test_a_scheduler_that_is_not_there_fails_fast_and_leaves_nothing(tmp_path, c
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow  # a background `make test` saw the child not stop on SIGINT once (notes/issue-15.md)
 def test_ctrl_c_keeps_the_points_and_says_how_to_resume(tmp_path):
     out = tmp_path / "b"
     process = subprocess.Popen([sys.executable, "-m", "torchnnm.cli", "backbone", "twodof", "--mode", "1",
                                 "--energy-max", "100", "--quiet", "--out", str(out)],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                               env={**os.environ, "PYTHONWARNINGS": "ignore"})
+                               env={**os.environ, "PYTHONWARNINGS": "ignore"},
+                               # as at a terminal: a test runner started in the background (`make test &`)
+                               # ignores SIGINT, and a child inherits that
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 300
     while not ((out / "branch.csv").is_file() and len((out / "branch.csv").read_text().splitlines()) >= 3):
         if process.poll() is not None or time.time() > deadline:
