@@ -76,6 +76,11 @@ BUILTIN_SPECS = {
         "friction", "dry_friction", "force", {"force": "friction_force"},
         shape=("velocity_scale", (0.003, 0.01, 0.03, 0.1), "velocity"), units={"force": "N", "velocity_scale": "m/s"},
     ),
+    "jenkins_friction": CandidateSpec(
+        "friction", "jenkins_friction", "stiffness", {"stiffness": "stiffness", "slip_displacement": "slip_displacement"},
+        shape=("slip_displacement", (0.05, 0.1, 0.2, 0.3, 0.45, 0.6, 0.8), "displacement"), fit_shape=True,
+        units={"stiffness": "N/m", "slip_displacement": "m"}, names={"stiffness": "stuck_stiffness"},
+    ),
     "nonlinear_damper": CandidateSpec(
         "nonlinear_damping", "nonlinear_damper", "c", {"c": "c"}, fixed={"exponent": 2.0},
         units={"c": "N s^2/m^2"},

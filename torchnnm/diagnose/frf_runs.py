@@ -443,8 +443,8 @@ def screen_frf(
                 for value in spec.shape[1]]
             for shape in shapes:
                 unit = build_elements(model, spec, location, {spec.amplitude: 1.0, **shape}, fixed)[0]
-                variants.append(_Variant(spec.effect, location, None, spec, spec.amplitude, shape, fixed, unit.law,
-                                         columns, theta_ref(unit.law, d_max, omega_peak),
+                variants.append(_Variant(spec.effect, location, None, spec, spec.amplitude, shape, fixed, unit.harmonic_law,
+                                         columns, theta_ref(unit.harmonic_law, d_max, omega_peak),
                                          _signs(model, spec, location, shape, fixed)))
         spring = LinearSpring(n, location.indices(model), 1.0)
         variants.append(_Variant(LINEAR_STIFFNESS, location, None, None, "k", {}, {}, spring.law, columns,

@@ -95,11 +95,35 @@ def _aft(
     a, w = np.broadcast_arrays(np.asarray(amplitude, dtype=float), np.asarray(omega, dtype=float))
     phase = 2.0 * math.pi * np.arange(n_samples) / n_samples
     cos, sin = np.cos(phase), np.sin(phase)
-    s, s_d, s_v = _law_samples(law, a[..., None] * cos, -(a * w)[..., None] * sin)
     kernel = np.exp(-1j * phase) * (2.0 / n_samples)
+    if getattr(law, "memory", False):
+        return _aft_with_memory(law, a, w, cos, sin, kernel)
+    s, s_d, s_v = _law_samples(law, a[..., None] * cos, -(a * w)[..., None] * sin)
     first = s @ kernel
     slope = (s_d * cos - s_v * w[..., None] * sin) @ kernel
     return first, slope, bool(np.any(s_d != 0.0)), bool(np.any(s_v != 0.0))
+
+
+MEMORY_STEP = 1e-6
+"""Relative amplitude step of the central difference that gives ``dT/da`` of a hysteretic law."""
+
+
+def _aft_with_memory(law: Law, a: np.ndarray, w: np.ndarray, cos: np.ndarray, sin: np.ndarray,
+                     kernel: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool, bool]:
+    """:func:`_aft` for a rate-independent law with memory (a steady loop along the period's samples).
+
+    Its force at a sample depends on the whole period, so ``dT/da`` is not a sum of pointwise
+    slopes: it is the central difference of ``T`` in ``a``. Rate independence makes ``T`` a function
+    of ``a`` alone (``uses_d`` only).
+    """
+    def first(amplitude: np.ndarray) -> np.ndarray:
+        d = amplitude[..., None] * cos
+        s = law(torch.as_tensor(d, dtype=DTYPE), torch.as_tensor(-(amplitude * w)[..., None] * sin, dtype=DTYPE))
+        return np.asarray(s, dtype=float) @ kernel
+
+    step = MEMORY_STEP * np.where(a > 0, a, 1.0)
+    slope = (first(a + step) - first(np.maximum(a - step, 0.0))) / (a + step - np.maximum(a - step, 0.0))
+    return first(a), slope, True, False
 
 
 def first_harmonic(
@@ -136,7 +160,7 @@ def describing_function(
 
     amplitude : deformation amplitudes ``a >= 0`` [m], any shape; omega : [rad/s], broadcast with it
     """
-    first, slope, _, _ = _checked_aft(element.law, amplitude, omega, n_samples)
+    first, slope, _, _ = _checked_aft(element.harmonic_law, amplitude, omega, n_samples)
     a = np.broadcast_to(np.asarray(amplitude, dtype=float), first.shape)
     return np.where(a > 0, first / np.where(a > 0, a, 1.0), slope)
 
@@ -224,7 +248,7 @@ def element_columns(model: StructuralModel, elements: Sequence[AbstractElement])
     for element in elements:
         if isinstance(element, ConnectionElement):
             vectors.append(element.localisation.numpy())
-            laws.append(element.law)
+            laws.append(element.harmonic_law)
         elif isinstance(element, ModalDampingChange):
             for j in range(len(element.modes)):
                 vectors.append(element.left[:, j].numpy())

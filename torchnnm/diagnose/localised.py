@@ -23,7 +23,7 @@ Linear hypotheses (:class:`~torchnnm.diagnose.candidates.LinearSpring`,
 """
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,6 +41,9 @@ from .measurements import MeasuredRun, band_limit
 _DERIVATIVE = {"displacement": 0, "velocity": 1, "acceleration": 2}
 NEWTON_TOLERANCE = 1e-9  # relative norm of u - g(d, d')
 STALL_WINDOW, STALL_FACTOR = 3, 0.5  # give up when 3 iterations do not halve the residual
+HISTORY_OVERSAMPLING = 8
+"""A hysteretic law runs on the motion interpolated to 8x the samples: at 7 samples per period (a
+30 Hz mode at 200 Hz) the sampled peaks miss the true ones by up to 10 %; at 8x, by 0.15 %."""
 MAX_NEWTON = 15  # beyond this the caller is better served by time stepping (stick-slip at high slopes)
 
 
@@ -157,15 +160,55 @@ def _readout(transfer: _Transfer, model: StructuralModel, run: MeasuredRun) -> n
     return (rows[None] @ transfer.inverse_dynamic) * factor[..., None]
 
 
-def _law(elements: Sequence[ConnectionElement], d: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Forces ``u`` and derivatives ``du/dd``, ``du/dd'``, each (T, k), of the connection laws."""
-    with torch.enable_grad():
-        d_t = torch.as_tensor(d).clone().requires_grad_(True)
-        v_t = torch.as_tensor(v).clone().requires_grad_(True)
-        forces = torch.stack([e.law(d_t[:, i], v_t[:, i]) for i, e in enumerate(elements)], dim=1)
-        gd, gv = torch.autograd.grad(forces.sum(), (d_t, v_t), allow_unused=True)
-    zeros = np.zeros_like(d)
-    return (forces.detach().numpy(), zeros if gd is None else gd.numpy(), zeros if gv is None else gv.numpy())
+@dataclass(frozen=True)
+class _Linearisation:
+    """The connection laws' forces along one motion and their linearisation about it.
+
+    force : (T, k) [N]; slope_d, slope_v : (T, k) pointwise ``du/dd``, ``du/dd'`` of the memoryless
+    laws (zero in the columns of hysteretic ones); tangents : column -> ``w -> du`` along the history
+    of a hysteretic law (:meth:`~torchnnm.elements.JenkinsFriction.history_tangent`); mean_slopes :
+    (k, 2k) time-averaged ``[du/dd, du/dd']`` for the preconditioner.
+    """
+
+    force: np.ndarray
+    slope_d: np.ndarray
+    slope_v: np.ndarray
+    tangents: dict[int, Callable[[np.ndarray], np.ndarray]]
+    mean_slopes: np.ndarray
+
+    def apply(self, w_d: np.ndarray, w_v: np.ndarray) -> np.ndarray:
+        """Force perturbation (T, k) for motion perturbations ``w_d``, ``w_v`` (T, k)."""
+        out = self.slope_d * w_d + self.slope_v * w_v
+        for column, tangent in self.tangents.items():
+            out[:, column] = tangent(w_d[:, column])
+        return out
+
+
+def _law(elements: Sequence[ConnectionElement], d: np.ndarray, v: np.ndarray) -> _Linearisation:
+    """Forces of the connection laws along the motion ``d``, ``d'`` (T, k) and their linearisation."""
+    T, k = d.shape
+    forces, slope_d, slope_v = np.zeros((T, k)), np.zeros((T, k)), np.zeros((T, k))
+    tangents, mean_d = {}, np.zeros(k)
+    memoryless = [i for i, e in enumerate(elements) if not e.has_memory]
+    if memoryless:
+        with torch.enable_grad():
+            d_t = torch.as_tensor(d[:, memoryless]).clone().requires_grad_(True)
+            v_t = torch.as_tensor(v[:, memoryless]).clone().requires_grad_(True)
+            values = torch.stack([elements[i].law(d_t[:, j], v_t[:, j]) for j, i in enumerate(memoryless)], dim=1)
+            gd, gv = torch.autograd.grad(values.sum(), (d_t, v_t), allow_unused=True)
+        forces[:, memoryless] = values.detach().numpy()
+        if gd is not None:
+            slope_d[:, memoryless] = gd.numpy()
+        if gv is not None:
+            slope_v[:, memoryless] = gv.numpy()
+        mean_d = slope_d.mean(axis=0)
+    for i, element in enumerate(elements):
+        if element.has_memory:
+            forces[:, i], tangents[i], slipping = element.history_tangent(d[:, i], HISTORY_OVERSAMPLING)
+            # Slipping samples carry the whole slope -k_t; stuck ones none.
+            mean_d[i] = -float(element.stiffness) * float(slipping)
+    mean_slopes = np.concatenate([np.diag(mean_d), np.diag(slope_v.mean(axis=0))], axis=1)
+    return _Linearisation(forces, slope_d, slope_v, tangents, mean_slopes)
 
 
 def _simulate_run(transfer: _Transfer, run: MeasuredRun, elements: Sequence[ConnectionElement],
@@ -257,11 +300,11 @@ def _solve_forces(elements: Sequence[ConnectionElement], d_lin: np.ndarray, v_li
     y = linear.copy() if start is None or start.shape != linear.shape else start.copy()
     eye = np.eye(2 * k)[None]
 
-    def residual_of(y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        g, slope_d, slope_v = _law(elements, y[:, :k], y[:, k:])
-        return y - linear + _convolve(kernel, g, n_fft), g, slope_d, slope_v
+    def residual_of(y: np.ndarray) -> tuple[np.ndarray, _Linearisation]:
+        laws = _law(elements, y[:, :k], y[:, k:])
+        return y - linear + _convolve(kernel, laws.force, n_fft), laws
 
-    residual, g, slope_d, slope_v = residual_of(y)
+    residual, laws = residual_of(y)
     scale = max(float(np.linalg.norm(linear)), 1e-300)
     history: list[float] = []
     for iteration in range(MAX_NEWTON):
@@ -273,13 +316,12 @@ def _solve_forces(elements: Sequence[ConnectionElement], d_lin: np.ndarray, v_li
         if not np.isfinite(norm):
             raise NotConverged(f"{name}: the connection motion is not finite at Newton iteration {iteration}")
         if norm <= NEWTON_TOLERANCE * scale:
-            return g, y
-        slopes = np.concatenate([np.diag(slope_d.mean(axis=0)), np.diag(slope_v.mean(axis=0))], axis=1)  # (k, 2k)
-        inverse = np.linalg.inv(eye + kernel @ slopes[None])
+            return laws.force, y
+        inverse = np.linalg.inv(eye + kernel @ laws.mean_slopes[None])
 
-        def jacobian(w: np.ndarray, slope_d: np.ndarray = slope_d, slope_v: np.ndarray = slope_v) -> np.ndarray:
+        def jacobian(w: np.ndarray, laws: _Linearisation = laws) -> np.ndarray:
             w = w.reshape(T, 2 * k)
-            return (w + _convolve(kernel, slope_d * w[:, :k] + slope_v * w[:, k:], n_fft)).reshape(-1)
+            return (w + _convolve(kernel, laws.apply(w[:, :k], w[:, k:]), n_fft)).reshape(-1)
 
         def precondition(r: np.ndarray, inverse: np.ndarray = inverse) -> np.ndarray:
             return _convolve(inverse, r.reshape(T, 2 * k), n_fft).reshape(-1)
@@ -292,7 +334,7 @@ def _solve_forces(elements: Sequence[ConnectionElement], d_lin: np.ndarray, v_li
         step = step.reshape(T, 2 * k)
         for _ in range(16):  # backtracking on the residual norm
             trial = y + step
-            trial_residual, trial_g, trial_d, trial_v = residual_of(trial)
+            trial_residual, trial_laws = residual_of(trial)
             trial_norm = float(np.linalg.norm(trial_residual))
             if np.isfinite(trial_norm) and trial_norm < norm:
                 break
@@ -300,6 +342,6 @@ def _solve_forces(elements: Sequence[ConnectionElement], d_lin: np.ndarray, v_li
         else:
             raise NotConverged(f"{name}: no Newton step lowers the connection-motion residual "
                                f"({norm / scale:.2e} relative) at iteration {iteration}")
-        y, residual, g, slope_d, slope_v = trial, trial_residual, trial_g, trial_d, trial_v
+        y, residual, laws = trial, trial_residual, trial_laws
     raise NotConverged(f"{name}: Newton did not converge in {MAX_NEWTON} iterations "
                        f"(residual {float(np.linalg.norm(residual)) / scale:.2e} relative)")

@@ -132,10 +132,27 @@ def _stack(runs: Sequence[MeasuredRun], transient: float) -> tuple[np.ndarray, .
 
 
 def _force(elements, x: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Summed force ``(T, n)`` [N] of ``elements`` on the measured states."""
+    """Summed force ``(T, n)`` [N] of ``elements`` on the measured states of one record (time on the
+    first axis: a hysteretic element runs along it from rest)."""
+    total = np.zeros(np.shape(x))
     with torch.no_grad():
-        x, v = torch.as_tensor(x), torch.as_tensor(v)
-        return sum(element.force(x, v) for element in elements).numpy()
+        x_t, v_t = torch.as_tensor(x), torch.as_tensor(v)
+        for element in elements:
+            if getattr(element, "has_memory", False):
+                slip = element.history_law(element.deformation(x_t).numpy())
+                total += slip[:, None] * element.localisation.numpy()[None]
+            else:
+                total += element.force(x_t, v_t).numpy()
+    return total
+
+
+def _stacked_force(elements, runs: Sequence[MeasuredRun], transient: float) -> np.ndarray:
+    """:func:`_force` per run over its whole record, stacked past ``transient`` [s] like :func:`_stack`."""
+    parts = []
+    for run in runs:
+        start = int(round(transient * run.sample_rate))
+        parts.append(_force(elements, run.states[0], run.states[1])[start:])
+    return np.concatenate(parts)
 
 
 def _fit(columns: list[np.ndarray], target: np.ndarray) -> tuple[np.ndarray, float]:
@@ -186,8 +203,8 @@ class _EquationError:
 
     def __init__(self, model: StructuralModel, runs: Sequence[MeasuredRun], transient: float) -> None:
         x, v, a, f = _stack(runs, transient)
-        with torch.no_grad():
-            existing = model.nonlinear_force(torch.as_tensor(x), torch.as_tensor(v)).numpy()
+        self.runs, self.transient = list(runs), transient
+        existing = self._force(list(model.elements), x, v)
         mass, damping, stiffness = (t.numpy() for t in (model.mass, model.damping, model.stiffness))
         self.mass_inverse = model.mass_inverse.numpy()
         self.whitening = 1.0 / np.sqrt(np.mean(a**2, axis=0)).clip(1e-300)
@@ -197,8 +214,13 @@ class _EquationError:
     def _whiten(self, force: np.ndarray) -> np.ndarray:
         return ((force @ self.mass_inverse.T) * self.whitening).reshape(-1)
 
+    def _force(self, elements, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        if any(getattr(e, "has_memory", False) for e in elements):
+            return _stacked_force(elements, self.runs, self.transient)  # histories do not stack
+        return _force(elements, x, v)
+
     def column(self, elements) -> np.ndarray:
-        return self._whiten(_force(elements, self.x, self.v))
+        return self._whiten(self._force(elements, self.x, self.v))
 
 
 class _OutputError:

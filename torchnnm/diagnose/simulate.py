@@ -234,7 +234,9 @@ class Simulator:
             try:
                 signals = [torch.as_tensor(s) for s in self.localised.simulate(elements)]
             except NotConverged:
-                if not self.fallback:
+                # A hysteretic element has no time-stepping form (its law needs the history).
+                if not self.fallback or any(getattr(e, "has_memory", False)
+                                              for e in list(self.model.elements) + list(elements)):
                     raise
                 self.fallbacks += 1
         if signals is None:

@@ -9,6 +9,7 @@ from .base import AbstractElement, ConnectionElement, ElementSpecError
 from .clearance_spring import ClearanceSpring
 from .cubic_spring import CubicSpring
 from .dry_friction import DryFriction
+from .jenkins_friction import JenkinsFriction, MemoryLawError
 from .nonlinear_damper import NonlinearDamper
 from .polynomial_spring import PolynomialSpring
 
@@ -27,6 +28,7 @@ register_element(CubicSpring)
 register_element(PolynomialSpring)
 register_element(ClearanceSpring)
 register_element(DryFriction)
+register_element(JenkinsFriction)
 register_element(NonlinearDamper)
 
 __all__ = [
@@ -37,6 +39,8 @@ __all__ = [
     "DryFriction",
     "ELEMENT_TYPES",
     "ElementSpecError",
+    "JenkinsFriction",
+    "MemoryLawError",
     "NonlinearDamper",
     "PolynomialSpring",
     "register_element",

@@ -111,9 +111,19 @@ class ConnectionElement(AbstractElement):
             localisation[self.dofs[1]] = -1.0
         self.register_buffer("localisation", localisation)
 
+    has_memory: ClassVar[bool] = False
+    """Whether the law is hysteretic (see :mod:`torchnnm.elements.jenkins_friction`): then ``law`` at
+    single states raises, and ``history_law`` / ``periodic_law`` take deformation histories."""
+
     def deformation(self, x: torch.Tensor) -> torch.Tensor:
         """Scalar deformation ``d = b' x``, shape ``(...)``."""
         return x @ self.localisation
+
+    @property
+    def harmonic_law(self) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+        """The law the first-harmonic balance samples over one period (last axis): ``law`` for a
+        memoryless element, the steady hysteresis loop for one with memory."""
+        return self.law
 
     @abc.abstractmethod
     def law(self, d: torch.Tensor, d_dot: torch.Tensor) -> torch.Tensor:
