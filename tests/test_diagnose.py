@@ -21,7 +21,7 @@ from torchnnm.diagnose import EFFECT_TYPES, DiagnoseConfig, candidate_specs, dia
 from torchnnm.diagnose.candidates import Location, build_elements
 from torchnnm.diagnose.command import parse_location
 from torchnnm.diagnose.excitation import excited_band, noise_gaps
-from torchnnm.diagnose.fit import FitStatus, fit_parameters
+from torchnnm.diagnose.fit import FitStatus, fit_parameters, sandwich_sigma
 from torchnnm.diagnose.localised import LocalisedSimulator
 from torchnnm.diagnose.measurements import MeasuredRun, band_limit, split_uses
 from torchnnm.elements import ELEMENT_TYPES, CubicSpring, NonlinearDamper, register_element
@@ -158,6 +158,19 @@ def test_sandwich_sigma_covers_the_spread_of_fits_to_correlated_noise():
     assert float(np.median(naive)) < 0.5 * spread
 
 
+
+def test_sandwich_sigma_does_not_depend_on_the_parameters_units():
+    """A stiffness [N/m] and a distance [m] fitted together: the sigma of each, in its own unit, is that
+    of the same fit in rescaled units (here 1e6 and 1e-6), divided by the scale. Unscaled, J'J has a
+    condition number of ~1e24 and a pseudo-inverse drops one direction (sigma ~ 0)."""
+    rng = np.random.default_rng(2)
+    jacobian = rng.normal(size=(2000, 2)) @ np.array([[1.0, 0.3], [0.0, 1.0]])
+    residual = rng.normal(size=2000)
+    segments = np.arange(2000) // 20
+    scales = np.array([1e6, 1e-6])
+    reference = sandwich_sigma(jacobian, residual, segments)
+    assert np.allclose(sandwich_sigma(jacobian / scales, residual, segments), reference * scales, rtol=1e-8)
+    assert np.all(reference > 0)
 def test_a_fit_whose_start_has_no_response_is_a_result_not_an_exception():
     fit = fit_parameters(lambda p: np.full(3, np.nan), [1.0], n_pairs=1, segments=np.zeros(3, dtype=int))
     assert fit.status == FitStatus.DIVERGED and math.isnan(fit.sigma[0])

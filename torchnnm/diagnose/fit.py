@@ -92,14 +92,20 @@ def sandwich_sigma(jacobian: np.ndarray, residual: np.ndarray, segments: np.ndar
     segments : (N,) integer segment id of each residual row
     """
     p = jacobian.shape[1]
-    bread = np.linalg.pinv(jacobian.T @ jacobian)
+    # Columns scaled to unit norm first: parameters of different units (a stiffness of 1e4 N/m and a
+    # slip distance of 1e-4 m) make J'J so ill-conditioned that pinv would drop a direction and
+    # report a sigma of ~0 for it.
+    norms = np.linalg.norm(jacobian, axis=0)
+    norms = np.where(norms > 0, norms, 1.0)
+    scaled = jacobian / norms
+    bread = np.linalg.pinv(scaled.T @ scaled)
     ids, inverse = np.unique(segments, return_inverse=True)
     scores = np.zeros((ids.size, p))
-    np.add.at(scores, inverse, jacobian * residual[:, None])
+    np.add.at(scores, inverse, scaled * residual[:, None])
     meat = scores.T @ scores
     g = ids.size
     covariance = bread @ meat @ bread * (g / max(g - p, 1))
-    return np.sqrt(np.clip(np.diag(covariance), 0.0, None))
+    return np.sqrt(np.clip(np.diag(covariance), 0.0, None)) / norms
 
 
 def fit_parameters(
