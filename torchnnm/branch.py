@@ -25,6 +25,13 @@ from .continuation import BranchPoint, ContinuationState, StepSizeConfig
 from .continuation.step_size import next_step_size
 from .newton import UnknownScaling
 
+NPZ_KEYS = ("z0", "period", "energy", "freq_hz", "arclength", "tangent", "scaling")
+"""Arrays every ``branch.npz`` holds (``scaling`` last)."""
+NPZ_SCALARS = ("point", "harmonic", "residual", "newton_iters", "step_size", "rhs_evals", "rejected_steps")
+"""Per-point CSV values the npz also keeps, so that a lost or damaged CSV can be rebuilt from it
+(:mod:`torchnnm.repair`); stores written before they were kept lack them."""
+_POINT_FIELD = {"point": "index", "rhs_evals": "n_rhs_evals"}
+
 CSV_COLUMNS = (
     "point",
     "energy",
@@ -90,15 +97,17 @@ class BranchWriter:
         self.columns = CSV_COLUMNS + tuple(extra_columns)
         self.scaling = np.asarray(scaling, dtype=np.float64)
         self.meta = dict(meta)
-        self._arrays: dict[str, list[np.ndarray]] = {k: [] for k in ("z0", "period", "energy", "freq_hz", "arclength", "tangent")}
+        self._arrays: dict[str, list[np.ndarray]] = {k: [] for k in NPZ_KEYS[:-1] + NPZ_SCALARS}
         csv_path = self.directory / "branch.csv"
         self.stored: Branch | None = None
         if append:
             self.stored = truncate_csv(self.directory)
             # The stored header decides the columns, so old and new rows always line up.
             self.columns = tuple(_complete_rows(csv_path)[0]) or self.columns
-            for key in self._arrays:
+            for key in NPZ_KEYS[:-1]:
                 self._arrays[key] = list(getattr(self.stored, key))
+            for key in NPZ_SCALARS:
+                self._arrays[key] = list(self.stored.table[key]) if key in self.stored.table else []
             self._csv = csv_path.open("a", newline="")
             self._writer = csv.writer(self._csv)
         else:
@@ -132,6 +141,8 @@ class BranchWriter:
         self._arrays["freq_hz"].append(np.float64(point.freq_hz))
         self._arrays["arclength"].append(np.float64(point.arclength))
         self._arrays["tangent"].append(point.tangent.detach().numpy().copy())
+        for key in NPZ_SCALARS:
+            self._arrays[key].append(np.float64(getattr(point, _POINT_FIELD.get(key, key))))
         self._write_npz()
 
     def write_meta(self, **updates: Any) -> None:
@@ -154,6 +165,8 @@ class BranchWriter:
 
     def _write_npz(self) -> None:
         arrays = {key: np.asarray(values) for key, values in self._arrays.items()}
+        # A store from before the per-point scalars were kept has them only in its CSV.
+        arrays = {key: value for key, value in arrays.items() if len(value) == len(arrays["period"])}
         arrays["scaling"] = self.scaling
         temporary = self.directory / "branch.npz.tmp"
         with temporary.open("wb") as handle:
@@ -231,7 +244,6 @@ def read_branch(directory: str | Path) -> Branch:
 
 
 NUMERIC_COLUMNS = ("point", "energy", "freq_hz", "period")
-NPZ_KEYS = ("z0", "period", "energy", "freq_hz", "arclength", "tangent", "scaling")
 
 
 def store_problems(directory: str | Path) -> list[str]:

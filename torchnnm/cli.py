@@ -23,7 +23,7 @@ from pathlib import Path
 import torch
 
 from .batch import BranchOutcome, run_experiment
-from .branch import read_branch, store_problems
+from .branch import CSV_COLUMNS, read_branch, store_problems
 from .compare import compare_runs
 from .diagnose import command as diagnose_command
 from .continuation import BranchPoint, ContinuationConfig, StepSizeConfig, StopConfig
@@ -34,7 +34,8 @@ from .experiment import load_experiment
 from .integrators import make_integrator
 from .io import ModelFileError, load_model
 from .newton import NewtonConfig
-from .nnm import compute_branch
+from .nnm import STABILITY_COLUMNS, compute_branch
+from .repair import RepairOutcome, repair_store
 from .progress import ProgressBoard
 from .tensorboard_log import BranchLogger
 
@@ -152,6 +153,9 @@ def _build_parser() -> argparse.ArgumentParser:
                          help="overlay plot with the points and a difference panel (PNG; default: none)")
     compare.add_argument("--energies", type=int, default=8, help="matching energies per branch")
 
+    repair = commands.add_parser("repair", help="rebuild a damaged branch store (branch.csv / branch.npz) from the "
+                                               "file that is intact; the damaged files are kept")
+    repair.add_argument("folder", type=Path, help="branch folder (branch.csv, branch.npz, run.json)")
     diagnose_command.add_parser(commands)
     commands.add_parser("examples", help="list the built-in example models")
     return parser
@@ -273,6 +277,12 @@ def _run_compare(args: argparse.Namespace) -> int:
     return ExitCode.OK if result.differences else ExitCode.FAILED
 
 
+def _run_repair(args: argparse.Namespace) -> int:
+    result = repair_store(args.folder, header_columns=CSV_COLUMNS + STABILITY_COLUMNS)
+    print(f"torchnnm repair: {result.message}")
+    return ExitCode.FAILED if result.outcome == RepairOutcome.UNREPAIRABLE else ExitCode.OK
+
+
 def _interrupted(args: argparse.Namespace) -> str:
     """One line on what Ctrl-C left and how to go on."""
     if args.command == "backbone":
@@ -298,6 +308,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _run_experiment(args)
         if args.command == "compare":
             return _run_compare(args)
+        if args.command == "repair":
+            return _run_repair(args)
         if args.command == "diagnose":
             return diagnose_command.run(args)
         return _run_backbone(args)

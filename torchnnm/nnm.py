@@ -177,8 +177,8 @@ def _prepare_folder(out: Path, *, resume: bool, overwrite: bool) -> bool:
         problems = store_problems(out)
         if problems:
             raise ValueError(f"{out}: cannot resume: the stored branch is damaged: {'; '.join(problems)}. Nothing "
-                             "was changed; move the folder aside, or pass --overwrite without --resume to start "
-                             "again")
+                             f"was changed; 'torchnnm repair {out}' rebuilds it from the intact file (keeping the "
+                             "damaged ones), or pass --overwrite without --resume to start again")
         return True
     if not overwrite:
         raise ValueError(f"{out} already holds a branch ({', '.join(held)}); pass --resume to continue it, "
