@@ -247,3 +247,17 @@ def test_a_group_location_shares_one_parameter_over_its_connections():
     k3 = torch.tensor(2.0e5, dtype=torch.float64)
     elements = build_elements(model, spec, group, {"k3": k3}, {})
     assert [e.dofs for e in elements] == [(0, 1), (2, 3)] and all(e.k3 is k3 for e in elements)
+
+
+def test_calibrated_model_moves_the_chosen_modes_exactly_and_keeps_their_shapes():
+    """Eigen-decomposition of the calibrated (K', M, C'): frequencies s_j w_j, damping ratios z_j zeta_j of the
+    chosen modes, the others and every shape unchanged (the update is M-orthogonal to them)."""
+    from torchnnm.diagnose.calibrate import calibrated_model
+    from torchnnm.diagnose.update import modal_damping_ratios
+
+    model = StructuralModel(np.diag(MASSES), STIFFNESS, dof_labels=LABELS, damping=DAMPING)
+    calibrated = calibrated_model(model, [0, 2], [1.03, 0.97], [1.5, 0.8])
+    before, after = model.linear_modes(), calibrated.linear_modes()
+    assert after.omega / before.omega == pytest.approx([1.03, 1.0, 0.97], rel=1e-12)
+    assert modal_damping_ratios(calibrated) / modal_damping_ratios(model) == pytest.approx([1.5, 1.0, 0.8], rel=1e-10)
+    assert np.abs(np.abs(np.sum(after.shapes * (np.diag(MASSES) @ before.shapes), axis=0)) - 1.0).max() < 1e-10

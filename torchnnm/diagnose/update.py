@@ -45,12 +45,15 @@ def write_updated_model(
     stiffness_changes: Sequence[tuple[Sequence[str], float]] = (),
     damping_changes: Sequence[float] | None = None,
     comment: str = "",
+    calibrated: bool = False,
 ) -> None:
     """Write ``target``: ``source`` re-emitted with the changes.
 
     elements : ``[[nonlinearity]]`` tables to add (``type``, ``dofs``, parameters)
     stiffness_changes : ``(labels, k)`` linear springs [N/m] folded into the stiffness matrix
     damping_changes : per-mode damping ratio changes (ascending modes), written as ``[damping].modal``
+    calibrated : ``model``'s linear part differs from ``source``'s (a linear calibration): its stiffness
+        matrix and modal damping ratios are written
     """
     document = read_toml(source)
     model_table = dict(document["model"])
@@ -58,7 +61,7 @@ def write_updated_model(
         if isinstance(model_table.get(key), str):
             original = (source.parent / model_table[key]).resolve()
             model_table[key] = os.path.relpath(original, target.parent.resolve())
-    if stiffness_changes:
+    if stiffness_changes or calibrated:
         stiffness = model.stiffness.numpy().copy()
         for labels, k in stiffness_changes:
             b = np.zeros(model.n_dofs)
@@ -69,8 +72,8 @@ def write_updated_model(
         model_table["stiffness"] = stiffness.tolist()
     lines = [f"# {line}" for line in comment.splitlines()] + _table("[model]", model_table)
     damping = document.get("damping")
-    if damping_changes is not None and np.any(np.asarray(damping_changes) != 0):
-        ratios = modal_damping_ratios(model) + np.asarray(damping_changes)
+    if calibrated or (damping_changes is not None and np.any(np.asarray(damping_changes) != 0)):
+        ratios = modal_damping_ratios(model) + (0.0 if damping_changes is None else np.asarray(damping_changes))
         damping = {"modal": [float(r) for r in np.clip(ratios, 0.0, None)]}
     if damping is not None:
         lines += [""] + _table("[damping]", damping)

@@ -18,11 +18,12 @@ from ..io.campaign import FRF_KINDS, read_campaign
 from ..io.model_file import load_model
 from ..model import StructuralModel
 from .backbone import BackboneConfig, show_backbone
+from .calibrate import calibrate_lowest_level
 from .candidates import LINEAR_DAMPING, LINEAR_STIFFNESS, NONE, Location, connections
 from .excitation import noise_gaps, summarise
 from .find import find_discrepancies
 from .localised import NotConverged
-from .fit import FitStatus, fit_parameters
+from .fit import FitResult, FitStatus, fit_parameters
 from .frf_runs import FrfRun, frf_gap, frf_residuals, frf_segments, prepare_frf_runs, screen_frf
 from .measurements import MeasuredRun, prepare_runs, split_uses
 from .report import write_report
@@ -50,6 +51,16 @@ from .simulate import (
 from .update import write_updated_model
 
 GAP_METRIC = "normalised RMS response error over all runs"
+LOCALISED_SHARE = 0.75
+"""A level-independent discrepancy is named a localised linear error (one connection's stiffness, one
+mode's damping) when that explains at least this share of what the calibration of every in-band mode
+explains on the estimation runs; otherwise the nominal model's linear errors are spread out."""
+
+
+def _localised_share(nominal: np.ndarray, localised_cost: float, calibrated: np.ndarray) -> float:
+    """``(cost_nominal - cost_localised) / (cost_nominal - cost_calibrated)`` on the estimation residual."""
+    nominal_cost, calibrated_cost = float(nominal @ nominal), float(calibrated @ calibrated)
+    return (nominal_cost - localised_cost) / max(nominal_cost - calibrated_cost, 1e-300)
 SHORTLIST_SHARE = 0.1
 """A screened candidate is fitted only if it explains at least this share of what the best one explains."""
 NONE_FACTOR = 2.0
@@ -203,6 +214,21 @@ def _candidate_entry(c: FittedCandidate, gap_of: Callable[[np.ndarray], float]) 
             "fit_status": c.fit.status.value, "screening_rss_reduction": h.rss_reduction}
 
 
+def _refit_on(model: StructuralModel, choice: FittedCandidate, start: FitResult, runs: Sequence[MeasuredRun],
+              frf_runs: Sequence[FrfRun], sim_config: SimulationConfig, config: DiagnoseConfig
+              ) -> tuple[Callable[[Sequence[torch.Tensor]], list[AbstractElement]], FitResult] | None:
+    """The named candidate refitted on ``model`` from ``start``: its element factory and fit (``None`` if it diverges)."""
+    residual_of = EstimationResidual(model, runs, frf_runs, sim_config)
+    factory, _, _ = factory_of(model, choice.hypothesis)
+
+    def residual(values: np.ndarray) -> np.ndarray:
+        return residual_of(factory([torch.tensor(float(v), dtype=torch.float64) for v in values]))
+
+    fit = fit_parameters(residual, start.values, n_pairs=residual_of.n_pairs, segments=residual_of.segments,
+                         max_iterations=config.max_iterations)
+    return None if fit.status == FitStatus.DIVERGED else (factory, fit)
+
+
 def diagnose(
     model_path: str | Path,
     campaign_path: str | Path,
@@ -262,24 +288,41 @@ def diagnose(
     discrepancies, bands = find_discrepancies(model, runs, before, sim_config.band) if runs else ([], [])
     at_noise = bool(runs) and not frf_runs and all(f is not None and g <= NONE_FACTOR * f
                                                     for g, f in zip(gaps_before, noise))
+    calibration = None if at_noise else calibrate_lowest_level(
+        model, estimation, estimation_frf, [f for r, f in zip(runs, noise) if r.use == "estimation"], sim_config,
+        none_factor=NONE_FACTOR)
+    # A level-dependent discrepancy is looked for on the calibrated linear model; a level-independent
+    # one is a linear model error, named on the nominal model among the linear candidates.
+    working = calibration.model if calibration is not None and calibration.level_dependent else model
+    linear_only = calibration is not None and not calibration.level_dependent
+    if calibration is not None:
+        say("calibrate", f"{calibration.run}: gap {calibration.gap_before:.4f} -> {calibration.gap_after:.4f} with the "
+                         f"frequencies and damping of modes {[j + 1 for j in calibration.modes]}; the other levels "
+                         + ", ".join(f"{g:.4f}" for g in calibration.run_gaps.values())
+                         + (": level-dependent, a nonlinear effect is looked for on the calibrated model"
+                            if calibration.level_dependent else ": no level dependence, a linear model error"))
 
     # 2. Name
     locations = ([Location.parse(entry) for entry in config.locations] if config.locations is not None
                  else connections(model))
     if estimation and all(r.states is not None for r in estimation):
-        method, method_reason = choose_method(model, config.screening)
-        screened = screen(model, estimation, locations, sim_config, method=method, background=config.linear_background,
-                          simulated=[b for b, r in zip(before, runs) if r.use == "estimation"])
+        method, method_reason = choose_method(working, config.screening)
+        working_before = before if working is model else [s.numpy() for s in Simulator(working, runs, sim_config)()]
+        screened = screen(working, estimation, locations, sim_config, method=method,
+                          background=config.linear_background,
+                          simulated=[b for b, r in zip(working_before, runs) if r.use == "estimation"])
         hypotheses, localisation = screened.hypotheses, screened.localisation
     elif estimation_frf:
         method, method_reason = "frf", "first-harmonic FRF residual of the stepped-sine runs"
-        hypotheses, localisation = screen_frf(model, estimation_frf, locations), []
+        hypotheses, localisation = screen_frf(working, estimation_frf, locations), []
     else:
         raise ValueError(f"{campaign_path}: the estimation runs measure only some DOFs and there are more modes "
                          "in the band than sensors, so the motion at the connections cannot be reconstructed")
+    if linear_only:
+        hypotheses = [h for h in hypotheses if h.type in (NONE, LINEAR_STIFFNESS, LINEAR_DAMPING)]
     say("name", f"screened on the {method} error ({method_reason}): "
                 + ", ".join(f"{h.type}@{h.location.name if h.location else h.mode}" for h in hypotheses[:4]))
-    residual_of = EstimationResidual(model, estimation, estimation_frf, sim_config)
+    residual_of = EstimationResidual(working, estimation, estimation_frf, sim_config)
     none_residual = residual_of([])
     fitted: list[FittedCandidate] = []
     if not at_noise:
@@ -288,7 +331,7 @@ def diagnose(
                                                                  SHORTLIST_SHARE * best_reduction)]
         def fit_all(candidates: list[Hypothesis]) -> list[FittedCandidate]:
             return fit_shortlist(
-                model, candidates, residual_of, n_pairs=residual_of.n_pairs, segments=residual_of.segments,
+                working, candidates, residual_of, n_pairs=residual_of.n_pairs, segments=residual_of.segments,
                 max_iterations=config.shortlist_iterations,
                 on_fit=lambda h, f: say("name", f"fitted {h.type}@{h.location.name if h.location else h.mode}: "
                                                 f"estimation gap {f.gaps[-1] if f.gaps else float('nan'):.4f} "
@@ -303,6 +346,7 @@ def diagnose(
     tables, stiffness_changes, damping_changes = [], [], None
     ties: list[FittedCandidate] = []
     final = None
+    calibration_note = ""
     if at_noise:
         decision = (f"the nominal model reproduces every run to within {NONE_FACTOR:g} x its noise floor: "
                     "there is nothing to explain")
@@ -317,13 +361,13 @@ def diagnose(
     else:  # only candidates that beat the nominal model on the estimation runs explain anything
         validation = [r for r in runs if r.use == "validation"]
         validation_frf = [r for r in frf_runs if r.use == "validation"]
-        check = EstimationResidual(model, validation, validation_frf, sim_config) if validation or validation_frf \
+        check = EstimationResidual(working, validation, validation_frf, sim_config) if validation or validation_frf \
             else None
         nominal_validation = check([]) if check is not None else None
 
         def validates(candidate: FittedCandidate) -> bool:
             """Not significantly worse than the nominal model on the validation runs (the paired noise test)."""
-            factory, _, _ = factory_of(model, candidate.hypothesis)
+            factory, _, _ = factory_of(working, candidate.hypothesis)
             elements = factory([torch.tensor(float(v), dtype=torch.float64) for v in candidate.fit.values])
             try:
                 return paired_t(check(elements), nominal_validation, check.segments) < TIE_T
@@ -340,7 +384,7 @@ def diagnose(
             decision = (f"the best candidate, {choice.hypothesis.type}, does not lower the estimation gap "
                         f"significantly (paired test over segments: {t_none:.1f} standard errors < 3)")
         else:
-            factory, keys, _ = factory_of(model, choice.hypothesis)
+            factory, keys, _ = factory_of(working, choice.hypothesis)
 
             def residual(values: np.ndarray) -> np.ndarray:
                 return residual_of(factory([torch.tensor(float(v), dtype=torch.float64) for v in values]))
@@ -350,8 +394,15 @@ def diagnose(
                                    on_iteration=lambda i, g: say("add", f"iteration {i}: estimation gap {g:.4f}"))
             if final.status == FitStatus.DIVERGED or final.cost > choice.fit.cost:
                 final = choice.fit
+            if working is not model:  # is the calibration needed, or did it absorb part of the effect?
+                on_nominal = _refit_on(model, choice, final, estimation, estimation_frf, sim_config, config)
+                if on_nominal is not None and paired_t(on_nominal[1].residual, final.residual,
+                                                       residual_of.segments) < TIE_T:
+                    working, (factory, final) = model, on_nominal
+                    calibration_note = (f"; the effect fitted on the nominal model is within {TIE_T:g} standard "
+                                        "errors of the calibrated one, so the calibration is not kept")
             added = factory([torch.tensor(float(v), dtype=torch.float64) for v in final.values])
-            effect, tables, stiffness_changes, damping_changes = _effect_entry(model, choice, final.values, final.sigma)
+            effect, tables, stiffness_changes, damping_changes = _effect_entry(working, choice, final.values, final.sigma)
             tie_note = ("" if len(ties) == 1 else
                         f"; tied within {TIE_T:g} standard errors with " + ", ".join(
                             f"{c.hypothesis.type}@{c.hypothesis.location.name if c.hypothesis.location else c.hypothesis.mode}"
@@ -367,21 +418,37 @@ def diagnose(
                 for c in replaced if validated)
             decision = (f"accepted: {choice.hypothesis.type} has the lowest estimation gap of the fitted candidates"
                         f"{' that validate' if replaced and validated else ''} (probability {choice.probability:.2f}; 'none' is "
-                        f"{t_none:.1f} standard errors worse){tie_note}{replaced_note}")
+                        f"{t_none:.1f} standard errors worse){tie_note}{replaced_note}{calibration_note}")
+    if linear_only and added:
+        share = _localised_share(none_residual, final.cost,
+                                 EstimationResidual(calibration.model, estimation, estimation_frf, sim_config)([]))
+        if share < LOCALISED_SHARE:
+            decision = (f"no localised effect: the discrepancy does not depend on the level, and the best localised "
+                        f"linear error ({effect['type']} at {effect.get('connections', effect['dofs'])}) explains "
+                        f"{share:.0%} of what the calibration of the in-band modes explains (< {LOCALISED_SHARE:.0%}): "
+                        "the nominal model has linear errors spread over the structure; the updated model is "
+                        "the calibrated one")
+            effect = {"type": NONE, "dofs": [], "parameters": {}, "uncertainty": {}}
+            added, tables, stiffness_changes, damping_changes, ties, final = [], [], [], None, [], None
+            working = calibration.model
     say("add", decision)
     comment = (f"Updated by torchnnm diagnose from {model_path.name} and {campaign_path.name}.\n"
                f"Effect: {effect['type']} at {effect.get('connections', effect['dofs'])} ({decision}).")
-    write_updated_model(model_path, out / "model_updated.toml", model, elements=tables,
-                        stiffness_changes=stiffness_changes, damping_changes=damping_changes, comment=comment)
-    updated = with_elements(model, added) if added else model
+    write_updated_model(model_path, out / "model_updated.toml", working, elements=tables,
+                        stiffness_changes=stiffness_changes, damping_changes=damping_changes, comment=comment,
+                        calibrated=working is not model)
+    updated = with_elements(working, added) if added else working
 
     # 4. Show
-    after = [s.numpy() for s in simulator(added)] if simulator and added else before
+    changed = bool(added) or working is not model
+    shown = simulator if working is model or not runs else Simulator(working, runs, sim_config)
+    after = [s.numpy() for s in shown(added)] if shown and changed else before
     gaps_after = run_gaps([torch.as_tensor(s) for s in after], runs, sim_config)
-    frf_gaps_after = [frf_gap(model, added, [r]) for r in frf_runs] if added else frf_gaps_before
+    frf_gaps_after = [frf_gap(working, added, [r]) for r in frf_runs] if changed else frf_gaps_before
     for run, b, a in zip(runs, gaps_before, gaps_after):
         say("show", f"{run.name} ({run.use}): gap {b:.4f} -> {a:.4f}")
-    after_discrepancies = find_discrepancies(model, runs, after, sim_config.band)[0] if added and runs else discrepancies
+    after_discrepancies = (find_discrepancies(working, runs, after, sim_config.band)[0] if changed and runs
+                           else discrepancies)
 
     def subset_gap(time_gaps: Sequence[float], frf_gaps: Sequence[float], use: str | None) -> float:
         rows = [(g, len(r.channels)) for g, r in zip(time_gaps, runs) if use is None or r.use == use]
@@ -422,6 +489,14 @@ def diagnose(
                    "damping_trend_per_log_amplitude": s.damping_trend} for s in bands],
         "discrepancies_after": [{k: v for k, v in d.items() if k != "amplitude"} for d in after_discrepancies],
         "localisation": localisation,
+        "linear_calibration": None if calibration is None else {
+            **calibration.as_dict(model), "used": (("the nonlinear effect was fitted on the calibrated model"
+                                                    if working is not model else "not kept: the effect on the "
+                                                    "nominal model fits as well")
+                                                   if calibration.level_dependent else
+                                                   "linear candidates only, on the nominal model"
+                                                   + ("; the calibrated model is the update" if working is not model
+                                                      else ""))},
         "decision": decision,
         "split": split,
         "skipped_runs": skipped,
