@@ -20,7 +20,7 @@ and scored against its truth:
 Usage::
 
     python benchmarks/diagnose_study.py [--cache runs/testbed] [--structures chain,grid] [--types ...]
-        [--seeds 5] [--jobs 2] [--quick] [--practice DIR] [--summary FILE]
+        [--seeds 5 | --seeds 1,4,0,2,3] [--jobs 2] [--quick] [--practice DIR] [--summary FILE]
 """
 from __future__ import annotations
 
@@ -181,7 +181,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--work", type=Path, default=None, help="work folder (default: a temporary folder)")
     parser.add_argument("--structures", default="chain,grid")
     parser.add_argument("--types", default=",".join(TYPES))
-    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--seeds", default="5",
+                        help="a count (seeds 0..N-1, type by type) or a comma-separated list, run seed by seed "
+                             "(e.g. 1,4,0,2,3: every type of seed 1 first)")
     parser.add_argument("--jobs", type=int, default=1, help="generation processes (diagnose runs serially)")
     parser.add_argument("--quick", action="store_true",
                         help="seed 0 of every type, on the chain (even type index) or the grid (odd)")
@@ -196,7 +198,11 @@ def main(argv: list[str] | None = None) -> None:
     if args.quick:
         todo = [hidden_effects.draw_spec(structures[k % len(structures)], t, 0) for k, t in enumerate(types)]
     else:
-        todo = hidden_effects.specs(structures, types, args.seeds)
+        if "," in args.seeds:
+            todo = [hidden_effects.draw_spec(structure, t, int(seed)) for seed in args.seeds.split(",")
+                    for structure in structures for t in types]
+        else:
+            todo = hidden_effects.specs(structures, types, int(args.seeds))
     began = time.perf_counter()
     args.cache.mkdir(parents=True, exist_ok=True)
     missing = [s for s in todo if not hidden_effects.is_complete(args.cache / s.folder_name)]

@@ -11,9 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from torchnnm.batch import read_index
+from torchnnm.batch import BranchTask, read_index, run_branch
 from torchnnm.branch import CSV_COLUMNS, read_branch, truncate_csv
 from torchnnm.cli import main
+from torchnnm.experiment import load_experiment
 from torchnnm.nnm import STABILITY_COLUMNS
 
 BACKBONE = ["backbone", "twodof", "--mode", "1", "--energy-max", "1", "--max-points", "7",
@@ -46,15 +47,15 @@ def _rows(path: Path) -> int:
     return max(0, len(path.read_text().splitlines()) - 1) if path.is_file() else 0
 
 
-def _kill_after(command: list[str], csv_path: Path, rows: int, cwd: Path) -> None:
-    """Start ``torchnnm COMMAND``, SIGKILL it once ``csv_path`` holds ``rows`` points."""
+def _kill_after(command: list[str], csv_path: Path, rows: int, cwd: Path, patience: float = 120.0) -> None:
+    """Start ``torchnnm COMMAND``, SIGKILL it once ``csv_path`` holds ``rows`` points (within ``patience`` s)."""
     process = subprocess.Popen([sys.executable, "-m", "torchnnm.cli", *command], cwd=cwd, env=_environment(),
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + patience
         while _rows(csv_path) < rows:
             assert process.poll() is None, "the run ended before it could be killed"
-            assert time.monotonic() < deadline, f"no {rows} points within 120 s"
+            assert time.monotonic() < deadline, f"no {rows} points within {patience:g} s"
             time.sleep(0.05)
         time.sleep(0.15)  # land inside the next step, or inside a write
         process.send_signal(signal.SIGKILL)
@@ -92,6 +93,11 @@ def test_killed_experiment_resumes_every_branch(tmp_path):
     first = tmp_path / "run_killed" / "branches" / "mode1" / "branch.csv"
     _kill_after(["run", str(killed)], first, 2, tmp_path)
     assert not (tmp_path / "run_killed" / "index.csv").exists()
+    # Dask re-runs the task of a worker that died: the same fresh-run task finds its own points and goes on.
+    experiment = load_experiment(killed)
+    kept = _rows(first)
+    retried = run_branch(BranchTask(experiment, experiment.branches()[0], tmp_path / "run_killed", resume=False))
+    assert retried.complete and not retried.error and retried.n_new_points == 4 - kept
     assert main(["run", str(killed)]) == 2  # refuses to overwrite without --resume
     assert main(["run", str(killed), "--resume"]) == 0
     assert main(["run", str(reference)]) == 0
@@ -116,3 +122,36 @@ def test_truncate_csv_repairs_what_a_kill_leaves(tmp_path, damage):
         csv_path.write_text(text + last_row.replace("2,", "3,", 1) + "\r\n")  # a row the npz lacks
     assert truncate_csv(out).table["point"].tolist() == [0, 1, 2]
     assert csv_path.read_text() == text
+
+
+NARROW_TONGUE = ["--mode", "1", "--energy-max", "0.06", "--follow-tongues", "--tongue-points", "6", "--rtol", "1e-10",
+                 "--quiet"]
+
+
+@pytest.fixture(scope="module")
+def narrow_reference(tmp_path_factory) -> tuple[Path, Path]:
+    """The narrow 3:1 model of test_resonance, its backbone and both tongue sides, uninterrupted."""
+    from test_resonance import NARROW
+
+    folder = tmp_path_factory.mktemp("narrow")
+    (folder / "narrow.toml").write_text(NARROW)
+    assert main(["backbone", str(folder / "narrow.toml"), *NARROW_TONGUE, "--out", str(folder / "reference")]) == 0
+    return folder / "narrow.toml", folder / "reference"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("where, rows", [("branch.csv", 12), ("tongue_1/branch.csv", 3)])
+def test_killed_tongue_run_resumes_to_the_uninterrupted_tongues(tmp_path, narrow_reference, where, rows):
+    """SIGKILL mid-backbone (before the resonance's tongues: they start from the stored event) or
+    mid-tongue; `--resume` completes the backbone and both tongues as the uninterrupted run did."""
+    model, reference = narrow_reference
+    killed = tmp_path / "killed"
+    command = ["backbone", str(model), *NARROW_TONGUE, "--out", str(killed)]
+    _kill_after(command, killed / where, rows, tmp_path, patience=600.0)
+    assert main([*command, "--resume"]) == 0
+    _assert_same_branch(killed, reference)
+    tongues = sorted(p.name for p in reference.glob("tongue_*"))
+    assert tongues == ["tongue_1", "tongue_2"]
+    assert sorted(p.name for p in killed.glob("tongue_*")) == tongues
+    for name in tongues:
+        _assert_same_branch(killed / name, reference / name)

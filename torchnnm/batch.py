@@ -92,7 +92,10 @@ def run_branch(task: BranchTask) -> BranchOutcome:
     torch.set_num_threads(experiment.batch.threads)
     seed_everything(experiment.seed)
     directory = branch_dir(task.run_dir, spec.name)
-    stored = read_branch(directory) if task.resume and (directory / "branch.csv").is_file() else None
+    # prepare_run_dir refused a fresh run in a folder that holds one, so a store found here in a fresh
+    # run is this task's own: Dask re-ran it after its worker died. It continues from its points.
+    resume = task.resume or (directory / "branch.csv").is_file()
+    stored = read_branch(directory) if resume and (directory / "branch.csv").is_file() else None
     if stored is not None and stored.meta.get("complete"):
         return BranchOutcome(spec.name, stored.meta["stop_reason"], True, 0.0, 0)
     logger = None
@@ -107,7 +110,7 @@ def run_branch(task: BranchTask) -> BranchOutcome:
         result = compute_branch(
             experiment.build_model(spec.value), mode=spec.mode, config=experiment.continuation,
             integrator=experiment.make_integrator(), phase=experiment.phase,
-            energy_start=experiment.energy_start, out=directory, on_point=logger, resume=task.resume,
+            energy_start=experiment.energy_start, out=directory, on_point=logger, resume=resume,
         )
         stop_reason = result.stop_reason
     finally:
