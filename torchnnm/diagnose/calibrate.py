@@ -27,13 +27,18 @@ from typing import Any
 import numpy as np
 
 from ..model import StructuralModel
-from .fit import FitStatus, fit_parameters
+from .fit import FitResult, FitStatus, fit_parameters
 from .free_response import BAND_MARGIN
 from .frf_runs import FrfRun, frf_gap, frf_residuals, frf_segments
 from .localised import NotConverged
 from .measurements import MeasuredRun
 from .simulate import SimulationConfig, Simulator, residual_segments, run_gaps, weighted_residuals
 
+FREQUENCY_FACTORS = (0.8, 1.25)
+DAMPING_FACTORS = (0.1, 10.0)
+"""Plausible linear-model corrections. A mode the lowest level hardly excites takes any value in the
+fit (a damping factor of 1e5 was seen on the test bed) and then dominates the higher levels'
+residual; such a mode is left as it is and the others are refitted."""
 LEVEL_FACTOR = 2.0
 """A run whose calibrated gap exceeds this factor times the calibration run's (and its own noise
 floor's ``NONE_FACTOR``) shows a level-dependent, i.e. nonlinear, discrepancy."""
@@ -122,37 +127,8 @@ class _Gaps:
         return sum(len(r.channels) for r in self.runs) + sum(len(r.channels) for r in self.frf_runs)
 
 
-def calibrate_lowest_level(
-    model: StructuralModel,
-    runs: Sequence[MeasuredRun],
-    frf_runs: Sequence[FrfRun],
-    noise_floors: Sequence[float | None],
-    config: SimulationConfig,
-    *,
-    none_factor: float,
-) -> LinearCalibration | None:
-    """Calibrate on the lowest-level estimation run and judge the level dependence (module docstring).
-
-    runs, frf_runs : the estimation runs; noise_floors : per time-history run (``None`` unknown)
-    none_factor : a run within this factor of its noise floor needs no explanation
-
-    Returns ``None`` when there is nothing to calibrate: fewer than two force levels, no mode in the
-    band, or a lowest level the nominal model already reproduces to within ``none_factor`` of its
-    noise floor.
-    """
-    levels = [(run.amplitude, "time", i) for i, run in enumerate(runs)]
-    levels += [(run.amplitude, "frf", i) for i, run in enumerate(frf_runs)]
-    if len({round(a, 12) for a, _, _ in levels}) < 2:
-        return None
-    modes = in_band_modes(model, config.band)
-    if not modes:
-        return None
-    _, kind, index = min(levels)
-    lowest = _Gaps([runs[index]] if kind == "time" else [], [frf_runs[index]] if kind == "frf" else [], config)
-    floor = noise_floors[index] if kind == "time" else None
-    nominal_gap = lowest.gaps(model)[0]
-    if floor is not None and nominal_gap <= none_factor * floor:
-        return None
+def _fit_factors(model: StructuralModel, modes: Sequence[int], lowest: _Gaps) -> FitResult | None:
+    """Frequency and damping factors of ``modes`` fitted on the calibration run (``None`` if it diverges)."""
     m = len(modes)
 
     def residual(values: np.ndarray) -> np.ndarray:
@@ -163,8 +139,55 @@ def calibrate_lowest_level(
 
     fit = fit_parameters(residual, np.ones(2 * m), n_pairs=lowest.n_pairs, segments=lowest.segments,
                          max_iterations=CALIBRATION_ITERATIONS)
-    if fit.status == FitStatus.DIVERGED:
+    return None if fit.status == FitStatus.DIVERGED else fit
+
+
+def calibrate_lowest_level(
+    model: StructuralModel,
+    runs: Sequence[MeasuredRun],
+    frf_runs: Sequence[FrfRun],
+    noise_floors: Sequence[float | None],
+    config: SimulationConfig,
+    *,
+    none_factor: float,
+    observed: Sequence[int] | None = None,
+) -> LinearCalibration | None:
+    """Calibrate on the lowest-level estimation run and judge the level dependence (module docstring).
+
+    runs, frf_runs : the estimation runs; noise_floors : per time-history run (``None`` unknown)
+    none_factor : a run within this factor of its noise floor needs no explanation
+    observed : 0-based modes the excitation analysis found excited and coherent (default: every
+        in-band mode); only these are calibrated
+
+    Returns ``None`` when there is nothing to calibrate: fewer than two force levels, no mode in the
+    band, or a lowest level the nominal model already reproduces to within ``none_factor`` of its
+    noise floor.
+    """
+    levels = [(run.amplitude, "time", i) for i, run in enumerate(runs)]
+    levels += [(run.amplitude, "frf", i) for i, run in enumerate(frf_runs)]
+    if len({round(a, 12) for a, _, _ in levels}) < 2:
         return None
+    modes = [j for j in in_band_modes(model, config.band) if observed is None or j in observed]
+    if not modes:
+        return None
+    _, kind, index = min(levels)
+    lowest = _Gaps([runs[index]] if kind == "time" else [], [frf_runs[index]] if kind == "frf" else [], config)
+    floor = noise_floors[index] if kind == "time" else None
+    nominal_gap = lowest.gaps(model)[0]
+    if floor is not None and nominal_gap <= none_factor * floor:
+        return None
+    while True:
+        fit = _fit_factors(model, modes, lowest)
+        if fit is None:
+            return None
+        m = len(modes)
+        plausible = [(FREQUENCY_FACTORS[0] <= s <= FREQUENCY_FACTORS[1]) and (DAMPING_FACTORS[0] <= z <= DAMPING_FACTORS[1])
+                     for s, z in zip(fit.values[:m], fit.values[m:])]
+        if all(plausible):
+            break
+        modes = [j for j, ok in zip(modes, plausible) if ok]
+        if not modes:
+            return None
     calibrated = calibrated_model(model, modes, fit.values[:m], fit.values[m:])
     every = _Gaps(runs, frf_runs, config)
     gaps = every.gaps(calibrated)

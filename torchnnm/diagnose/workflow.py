@@ -290,7 +290,8 @@ def diagnose(
                                                     for g, f in zip(gaps_before, noise))
     calibration = None if at_noise else calibrate_lowest_level(
         model, estimation, estimation_frf, [f for r, f in zip(runs, noise) if r.use == "estimation"], sim_config,
-        none_factor=NONE_FACTOR)
+        none_factor=NONE_FACTOR,
+        observed=None if excitation is None else [m - 1 for m, _, seen, _ in excitation.modes if seen])
     # A level-dependent discrepancy is looked for on the calibrated linear model; a level-independent
     # one is a linear model error, named on the nominal model among the linear candidates.
     working = calibration.model if calibration is not None and calibration.level_dependent else model
