@@ -73,7 +73,10 @@ def _assert_same_branch(resumed: Path, reference: Path) -> None:
     for name in ("z0", "period", "energy", "freq_hz", "arclength", "tangent"):
         np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-12, atol=0, err_msg=name)
     for name in CSV_COLUMNS + STABILITY_COLUMNS:
-        np.testing.assert_allclose(a.table[name], b.table[name], rtol=1e-12, atol=0, err_msg=name)
+        if a.table[name].dtype == object:  # a text column (the event names)
+            np.testing.assert_array_equal(a.table[name], b.table[name], err_msg=name)
+        else:
+            np.testing.assert_allclose(a.table[name], b.table[name], rtol=1e-12, atol=0, err_msg=name)
     assert a.meta["stop_reason"] == b.meta["stop_reason"] and a.meta["complete"]
 
 
@@ -155,3 +158,45 @@ def test_killed_tongue_run_resumes_to_the_uninterrupted_tongues(tmp_path, narrow
     assert sorted(p.name for p in killed.glob("tongue_*")) == tongues
     for name in tongues:
         _assert_same_branch(killed / name, reference / name)
+
+
+def _descendants(pid: int) -> list[tuple[int, str]]:
+    """``(pid, command line)`` of every process below ``pid`` (``ps``)."""
+    found, frontier = [], [pid]
+    while frontier:
+        out = subprocess.run(["ps", "-ww", "-o", "pid=,args=", "--ppid", ",".join(map(str, frontier))],
+                             capture_output=True, text=True).stdout
+        rows = [line.split(None, 1) for line in out.strip().splitlines() if line.strip()]
+        found += [(int(row[0]), row[1] if len(row) > 1 else "") for row in rows]
+        frontier = [int(row[0]) for row in rows]
+    return found
+
+
+@pytest.mark.slow
+def test_a_dask_worker_killed_mid_batch_loses_nothing(tmp_path):
+    """SIGKILL of one local Dask worker while both branches run: Dask restarts the worker and re-runs
+    its task, which continues its own stored points; the batch ends with exit 0 and both branches
+    equal an uninterrupted run's."""
+    experiment = EXPERIMENT.replace("max_points = 4", "max_points = 14").replace("workers = 0", "workers = 2")
+    killed, reference = tmp_path / "killed.toml", tmp_path / "reference.toml"
+    killed.write_text(experiment.format(out=tmp_path / "run_killed"))
+    reference.write_text(experiment.format(out=tmp_path / "run_reference"))
+    csv_path = tmp_path / "run_killed" / "branches" / "mode1" / "branch.csv"
+    process = subprocess.Popen([sys.executable, "-m", "torchnnm.cli", "run", str(killed)], cwd=tmp_path,
+                               env=_environment(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 300
+        while _rows(csv_path) < 3:
+            assert process.poll() is None and time.monotonic() < deadline, "the batch ended or stalled"
+            time.sleep(0.05)
+        tree = _descendants(process.pid)
+        workers = [pid for pid, args in tree if "spawn_main" in args]
+        assert len(workers) >= 2, tree
+        os.kill(workers[0], signal.SIGKILL)
+        assert process.wait(timeout=600) == 0
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert main(["run", str(reference)]) == 0
+    for name in ("mode1", "mode2"):
+        _assert_same_branch(tmp_path / "run_killed" / "branches" / name, tmp_path / "run_reference" / "branches" / name)

@@ -16,6 +16,8 @@ below ``locate_tol`` relative to ``|y_a|``.
 from __future__ import annotations
 
 import csv
+import json
+import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -328,3 +330,51 @@ def read_events_csv(path: str | Path) -> list[dict[str, str]]:
         return []
     with path.open(newline="") as handle:
         return [row for row in csv.DictReader(handle) if row.get("type")]
+
+
+EVENT_STORE = "events.json"
+"""Every located event with its orbit and tangent, next to ``events.csv``: what a resumed run needs
+to follow the branches that start at events found before it was stopped."""
+
+
+def _complex_list(values: np.ndarray) -> list[list[float]]:
+    return [[float(v.real), float(v.imag)] for v in np.asarray(values, dtype=complex)]
+
+
+def event_record(event: Event) -> dict[str, object]:
+    """``event`` as a JSON-ready dict; floats as Python writes them, so they read back exactly."""
+    return {"type": event.type, "status": event.status, "detail": event.detail, "after_point": event.after_point,
+            "energy": event.energy, "freq_hz": event.freq_hz, "period": event.period, "arclength": event.arclength,
+            "multipliers_before": _complex_list(event.multipliers_before),
+            "multipliers_after": _complex_list(event.multipliers_after),
+            "z0": event.z0.detach().numpy().tolist(), "tangent": event.tangent.detach().numpy().tolist(),
+            "mode": event.mode}
+
+
+def event_from_record(record: dict[str, object]) -> Event:
+    """The :class:`Event` of :func:`event_record`."""
+    def complex_array(pairs: object) -> np.ndarray:
+        return np.array([complex(re, im) for re, im in pairs], dtype=complex)
+
+    return Event(record["type"], record["status"], record["detail"], int(record["after_point"]),
+                 float(record["energy"]), float(record["freq_hz"]), float(record["period"]),
+                 float(record["arclength"]), complex_array(record["multipliers_before"]),
+                 complex_array(record["multipliers_after"]),
+                 torch.tensor(record["z0"], dtype=torch.float64), torch.tensor(record["tangent"], dtype=torch.float64),
+                 None if record["mode"] is None else int(record["mode"]))
+
+
+def read_event_store(directory: str | Path) -> list[Event]:
+    """The events of ``directory/events.json`` in the order found (empty if absent)."""
+    path = Path(directory) / EVENT_STORE
+    if not path.is_file():
+        return []
+    return [event_from_record(record) for record in json.loads(path.read_text())]
+
+
+def write_event_store(events: Sequence[Event], directory: str | Path) -> None:
+    """Replace ``directory/events.json`` atomically with ``events``."""
+    path = Path(directory) / EVENT_STORE
+    temporary = path.with_name(path.name + ".tmp")
+    temporary.write_text(json.dumps([event_record(e) for e in events]))
+    os.replace(temporary, path)

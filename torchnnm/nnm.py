@@ -28,10 +28,10 @@ from .integrators.base import state_scale
 from .model import StructuralModel
 from .fingerprint import fingerprint_changes, model_fingerprint
 from .newton import NewtonConfig, UnknownScaling
-from .events import read_events_csv, write_events_csv
+from .events import EVENT_STORE, read_event_store, read_events_csv, write_event_store, write_events_csv
 from .plotting import CloseUp, FepCurve, FepMarker, plot_fep
 from .shooting import AbstractPhaseCondition, OrthogonalPhase, ShootingProblem, VelocityPhase
-from .tongues import SwitchedBranch, follow_branch_points, resonance_ratio
+from .tongues import StoredTongue, SwitchedBranch, follow_branch_points, resonance_ratio
 
 PhaseName = Literal["velocity", "orthogonal"]
 
@@ -156,7 +156,7 @@ def _check_resumable(out: Path, stored_meta: dict, meta: dict) -> None:
                          "in one branch. Use another output folder, or --overwrite without --resume to start again")
 
 
-BRANCH_FILES = ("branch.csv", "branch.npz", "run.json", "events.csv", "fep.png")
+BRANCH_FILES = ("branch.csv", "branch.npz", "run.json", "events.csv", EVENT_STORE, "fep.png")
 
 
 def _prepare_folder(out: Path, *, resume: bool, overwrite: bool) -> bool:
@@ -243,7 +243,7 @@ def compute_branch(
                          f"not energy_start={energy_start} with a start of mode {start.mode}")
     problem = ShootingProblem(Flow(model, integrator), make_phase(phase, start, model))
     meta = {**_branch_meta(fingerprinted, mode, phase, integrator, config.newton), "left_out": list(left_out)}
-    writer, state, n_resumed, watch_origin = None, None, 0, None
+    writer, state, n_resumed, watch_origin, stored_events = None, None, 0, None, []
     if out is not None:
         out = Path(out)
         existing = read_branch(out) if _prepare_folder(out, resume=resume, overwrite=overwrite) else None
@@ -259,11 +259,13 @@ def compute_branch(
             state = _with_floquet(resume_state(stored, config.step, monodromy=monodromy), model, config)
             n_resumed = len(stored)
             watch_origin = (torch.as_tensor(stored.z0[0]), float(stored.freq_hz[0]))
+            stored_events = _kept_events(out, n_resumed)
         else:
             scaling = UnknownScaling(state_scale(model, start.z0, start.period), start.period).vector
             writer = BranchWriter(out, scaling=scaling.numpy(), meta=meta,
                                   extra_columns=STABILITY_COLUMNS)
             write_events_csv([], out / "events.csv")
+            write_event_store([], out)
     continuation = Continuation(problem, start.z0, start.period, config, resume=state, watch_origin=watch_origin)
     points: list[BranchPoint] = []
     began = time.perf_counter()
@@ -271,9 +273,12 @@ def compute_branch(
         for point in continuation:
             points.append(point)
             if writer is not None:
-                writer.append(point, stability_columns(point))
+                # Events first: a point stored without its events could not get them back on a resume;
+                # events stored without their point are dropped by the resume (_kept_events).
                 if point.events:
+                    write_event_store(stored_events + [e for p in points for e in p.events], out)
                     write_events_csv(point.events, out / "events.csv", append=True)
+                writer.append(point, stability_columns(point))
             if on_point is not None:
                 on_point(point)
     finally:
@@ -283,16 +288,51 @@ def compute_branch(
             writer.close()
     tongues = []
     if follow_tongues and continuation.stop_reason is not None:
-        events = [event for point in points for event in point.events]
+        events = stored_events + [event for point in points for event in point.events]
         if tongue_ratios is not None:
             events = [e for e in events if e.mode is not None and resonance_ratio(model, e) in tongue_ratios]
-        tongues = list(_follow_tongues(continuation, events, tongue_config or config, follow_tongues, out, meta))
+        tongues = list(_follow_tongues(continuation, events, tongue_config or config, follow_tongues, out, meta,
+                                       resume=n_resumed > 0))
     seconds = time.perf_counter() - began
     result = BranchResult(points, stop_reason, start, seconds,
                           sum(p.n_rhs_evals for p in points), out, n_resumed, tongues, left_out)
     if out is not None and (points or n_resumed):
         plot_branch_folder(out, title=f"{model.name}: NNM of mode {mode}")
     return result
+
+
+def _kept_events(out: Path, n_points: int) -> list:
+    """The stored events of a branch resumed with ``n_points`` points, its event files cut to them.
+
+    An event belongs to the point after it (``after_point + 1``); a point cut by the resume is
+    recomputed with its events, so theirs are dropped here.
+    """
+    kept = [e for e in read_event_store(out) if e.after_point + 1 < n_points]
+    if (out / EVENT_STORE).is_file():
+        write_event_store(kept, out)
+        write_events_csv(kept, out / "events.csv")
+    return kept
+
+
+def _stored_tongue(folder: Path, parent: Continuation, config: ContinuationConfig) -> StoredTongue | None:
+    """What ``folder`` (a ``tongue_N``) holds for a resume; ``None`` when there is no point to keep."""
+    if not (folder / "branch.csv").is_file():
+        return None
+    problems = store_problems(folder)
+    if problems:
+        raise ValueError(f"{folder}: cannot resume this switched branch: {'; '.join(problems)}; 'torchnnm repair "
+                         f"{folder}' rebuilds it from the intact file, or pass --overwrite without --resume")
+    stored = read_branch(folder)
+    if not len(stored):
+        return None
+    if stored.meta.get("complete"):
+        return StoredTongue(len(stored), True, str(stored.meta.get("stop_reason", "")))
+    last = len(stored) - 1
+    monodromy = parent.problem.flow.evaluate(torch.as_tensor(stored.z0[last]), float(stored.period[last]),
+                                             fractions=harmonic_fractions(config.max_harmonic)).monodromy
+    state = _with_floquet(resume_state(stored, config.step, monodromy=monodromy), parent.problem.model, config)
+    return StoredTongue(len(stored), False, state=state,
+                        watch_origin=(torch.as_tensor(stored.z0[0]), float(stored.freq_hz[0])))
 
 
 def _follow_tongues(
@@ -302,11 +342,23 @@ def _follow_tongues(
     max_points: int,
     out: Path | None,
     meta: dict,
+    *,
+    resume: bool = False,
 ) -> list[SwitchedBranch]:
     """Follow the branches switched onto at located branch points, storing each in ``out/tongue_N``
-    (N = 1, 2, ... in the order found; its ``run.json`` records the k:1 ``ratio``)."""
+    (N = 1, 2, ... in the order found; its ``run.json`` records the k:1 ``ratio``). With ``resume``,
+    a complete stored one is kept as it is and an incomplete one continues from its last point."""
     writers: dict[int, BranchWriter] = {}
     scaling = parent.scaling.vector.numpy() if parent.scaling is not None else None
+    resumed: dict[int, StoredTongue] = {}
+
+    def stored(number: int) -> StoredTongue | None:
+        if not resume or out is None:
+            return None
+        kept = _stored_tongue(out / f"tongue_{number}", parent, config)
+        if kept is not None:
+            resumed[number] = kept
+        return kept
 
     def store(number: int, point: BranchPoint) -> None:
         if out is None:
@@ -314,17 +366,21 @@ def _follow_tongues(
         if number not in writers:
             folder = out / f"tongue_{number}"
             writers[number] = BranchWriter(folder, scaling=scaling, extra_columns=STABILITY_COLUMNS,
-                                           meta={**meta, "switched_from": str(out), "tongue": number})
-            write_events_csv([], folder / "events.csv")
+                                           append=number in resumed,
+                                           meta={**meta, "switched_from": str(out), "tongue": number,
+                                                 "complete": False})
+            if number not in resumed:
+                write_events_csv([], folder / "events.csv")
         writers[number].append(point, stability_columns(point))
         if point.events:
             write_events_csv(point.events, out / f"tongue_{number}" / "events.csv", append=True)
 
     tongues = []
     try:
-        for tongue in follow_branch_points(parent, events, config, max_points=max_points, on_point=store):
+        for tongue in follow_branch_points(parent, events, config, max_points=max_points, on_point=store,
+                                           stored=stored):
             tongues.append(tongue)
-            if tongue.number in writers:
+            if tongue.number in writers and tongue.stop_reason != "interrupted":
                 writers[tongue.number].write_meta(stop_reason=tongue.stop_reason, complete=True,
                                                   branch_point_energy=tongue.event.energy,
                                                   event=tongue.event.detail, side=tongue.side,

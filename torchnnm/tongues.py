@@ -15,6 +15,8 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
 
+import torch
+
 from .continuation import BranchPoint, Continuation, ContinuationConfig, ContinuationState
 from .events import Event
 from .model import StructuralModel
@@ -27,6 +29,7 @@ class SwitchedBranch:
     """A branch started at ``event``: its points (the start first) and why it stopped.
 
     side : +1 / -1, the sign of the seeded mode on a resonance tongue (0 for a null-vector switch)
+    n_resumed : points that were stored before a resume (``points`` holds the new ones)
     """
 
     event: Event
@@ -34,6 +37,7 @@ class SwitchedBranch:
     points: list[BranchPoint]
     stop_reason: str
     side: int = 0
+    n_resumed: int = 0
 
 
 def resonance_ratio(model: StructuralModel, event: Event) -> int:
@@ -43,20 +47,39 @@ def resonance_ratio(model: StructuralModel, event: Event) -> int:
     return round(float(model.linear_modes().freq_hz[event.mode - 1]) / event.freq_hz)
 
 
-def _starts(parent: Continuation, event: Event) -> Iterator[tuple[int, ContinuationState | None, str]]:
-    """``(side, start state or None, reason if None)`` of every branch to follow from ``event``."""
+def _sides(event: Event) -> tuple[int, ...]:
+    """The branches an event starts: one null-vector switch at a bp, both sides of a resonance tongue."""
+    return (0,) if event.mode is None else (1, -1)
+
+
+def _start(parent: Continuation, event: Event, side: int) -> tuple[ContinuationState | None, str]:
+    """Start state of the branch ``side`` of ``event`` (or ``None``) and the reason when there is none."""
     if event.mode is None:
-        state = parent.switch_state(event)
-        yield 0, state, "the branch point did not re-converge"
-        return
-    for sign in (1, -1):
-        state = None
-        for share in ENERGY_SHARES:
-            state = parent.tongue_state(event, energy_share=share, sign=sign)
-            if state is not None:
-                break
-        yield sign, state, (f"the tongue seed with mode {event.mode} did not converge away from the backbone "
-                            f"(energy shares {ENERGY_SHARES})")
+        return parent.switch_state(event), "the branch point did not re-converge"
+    state = None
+    for share in ENERGY_SHARES:
+        state = parent.tongue_state(event, energy_share=share, sign=side)
+        if state is not None:
+            break
+    return state, (f"the tongue seed with mode {event.mode} did not converge away from the backbone "
+                   f"(energy shares {ENERGY_SHARES})")
+
+
+@dataclass(frozen=True)
+class StoredTongue:
+    """A switched branch already in storage (a resumed run).
+
+    n_points : points stored; complete : it had stopped (then it is not recomputed)
+    stop_reason : the stored reason of a complete one
+    state : continuation state after its last point (an incomplete one goes on from there)
+    watch_origin : its first orbit and frequency (the resonance watch's origin)
+    """
+
+    n_points: int
+    complete: bool
+    stop_reason: str = ""
+    state: ContinuationState | None = None
+    watch_origin: tuple[torch.Tensor, float] | None = None
 
 
 def follow_branch_points(
@@ -66,6 +89,7 @@ def follow_branch_points(
     *,
     max_points: int,
     on_point: Callable[[int, BranchPoint], None] | None = None,
+    stored: Callable[[int], StoredTongue | None] | None = None,
 ) -> Iterator[SwitchedBranch]:
     """Continue, for up to ``max_points`` points each, every branch starting at a located bp or
     at a resonance (located or guessed).
@@ -73,7 +97,9 @@ def follow_branch_points(
     Branches are numbered 1, 2, ... in the order they are started (a resonance gives two).
     ``on_point(number, point)`` is called as each point converges (storage, progress), so a long
     tongue is written while it is followed. Starts that do not converge are reported with their
-    reason in ``stop_reason`` and no points.
+    reason in ``stop_reason`` and no points. ``stored(number)`` gives what a resumed run holds of
+    branch ``number``: a complete one is reported (``points`` empty, ``n_resumed`` set), an
+    incomplete one continues from its last point, as the uninterrupted run would.
     """
     if max_points < 1:
         raise ValueError(f"max_points must be >= 1, got {max_points}")
@@ -82,18 +108,28 @@ def follow_branch_points(
     located = [e for e in events if e.type == "bp" and (e.status == "located" or e.mode is not None)]
     number = 0
     for event in located:
-        for side, state, reason in _starts(parent, event):
+        for side in _sides(event):
             number += 1
-            if state is None:
-                yield SwitchedBranch(event, number, [], reason, side)
+            kept = stored(number) if stored is not None else None
+            if kept is not None and kept.complete:
+                yield SwitchedBranch(event, number, [], kept.stop_reason, side, kept.n_points)
                 continue
+            if kept is not None:
+                state, origin, points = kept.state, kept.watch_origin, []
+            else:
+                state, reason = _start(parent, event, side)
+                if state is None:
+                    yield SwitchedBranch(event, number, [], reason, side)
+                    continue
+                origin, points = None, [state.point]
+                if on_point is not None:
+                    on_point(number, state.point)
             first = state.point
-            points = [first]
-            if on_point is not None:
-                on_point(number, first)
-            continuation = Continuation(parent.problem, first.z0, first.period, tongue_config, resume=state)
+            continuation = Continuation(parent.problem, first.z0, first.period, tongue_config, resume=state,
+                                        watch_origin=origin)
             for point in continuation:
                 points.append(point)
                 if on_point is not None:
                     on_point(number, point)
-            yield SwitchedBranch(event, number, points, continuation.stop_reason or "interrupted", side)
+            yield SwitchedBranch(event, number, points, continuation.stop_reason or "interrupted", side,
+                                 kept.n_points if kept is not None else 0)

@@ -249,7 +249,8 @@ class Continuation:
         if self.scaling is None:
             raise ValueError("tongue_state needs a continuation that has produced its first point")
         model, scaling, n = self.problem.model, self.scaling, self.problem.model.n_dofs
-        watch = self._watch
+        # A resumed branch that took no step yet has its watch's origin but has not built it.
+        watch = self._watch if self._watch_built or self._watch_origin is None else self._resonance_watch(None)
         if watch is None or event.mode not in watch.numbers:
             raise ValueError(f"mode {event.mode} of the event is not watched on this branch")
         position = int(np.flatnonzero(watch.numbers == event.mode)[0])
