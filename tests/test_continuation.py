@@ -261,6 +261,20 @@ def test_chain_default_settings_match_reference_up_to_energy_10(chain_file, mode
           f"{points[-1].energy:.3g}, max relative frequency error vs reference {worst:.2e}")
 
 
+@pytest.mark.slow
+def test_softening_chain_continues_past_the_old_crash_energies_and_matches_reference(tmp_path):
+    """Issue 15's 10-DOF fixed-fixed chain, softening cubic (k3 = -0.5) between DOFs 5 and 6, mode 2:
+    torchdiffeq used to fail with 'underflow in dt' at 9.68 J (11.98 J with a smaller ds_max); an
+    integration failure is now a rejected step, so the branch goes on, to the reference's accuracy."""
+    mass, stiffness = chain_matrices(10)
+    path = write_model(tmp_path, model_toml(mass, stiffness, [(["4", "5"], -0.5)], name="softening_chain"))
+    points, reason = continue_branch(load_model(path), 2, ContinuationConfig(stop=StopConfig(energy_max=12.0)))
+    assert "energy_max" in reason, reason
+    worst = _assert_matches_reference(path, points, every=5)
+    print(f"\nsoftening chain mode 2: {len(points)} points to {points[-1].energy:.4g} J, "
+          f"max relative frequency error vs reference {worst:.2e}")
+
+
 # ---------------------------------------------------------------------------------------------
 # Invariance to DOF ordering and to a uniform change of units (same settings as the fixture above)
 

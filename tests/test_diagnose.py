@@ -249,15 +249,18 @@ def test_a_group_location_shares_one_parameter_over_its_connections():
     assert [e.dofs for e in elements] == [(0, 1), (2, 3)] and all(e.k3 is k3 for e in elements)
 
 
-def test_calibrated_model_moves_the_chosen_modes_exactly_and_keeps_their_shapes():
-    """Eigen-decomposition of the calibrated (K', M, C'): frequencies s_j w_j, damping ratios z_j zeta_j of the
-    chosen modes, the others and every shape unchanged (the update is M-orthogonal to them)."""
-    from torchnnm.diagnose.calibrate import calibrated_model
+def test_calibrated_model_scales_connection_stiffness_and_mode_damping_exactly():
+    """The spring 1-2 (1e4 N/m) and the ground spring of DOF 3 (5e3 N/m, row sum) scaled by their factors,
+    nothing else in K; the damping ratio of modes 1 and 3 scaled by theirs, the others unchanged."""
+    from torchnnm.diagnose.calibrate import calibrated_model, stiffness_terms
     from torchnnm.diagnose.update import modal_damping_ratios
 
     model = StructuralModel(np.diag(MASSES), STIFFNESS, dof_labels=LABELS, damping=DAMPING)
-    calibrated = calibrated_model(model, [0, 2], [1.03, 0.97], [1.5, 0.8])
-    before, after = model.linear_modes(), calibrated.linear_modes()
-    assert after.omega / before.omega == pytest.approx([1.03, 1.0, 0.97], rel=1e-12)
-    assert modal_damping_ratios(calibrated) / modal_damping_ratios(model) == pytest.approx([1.5, 1.0, 0.8], rel=1e-10)
-    assert np.abs(np.abs(np.sum(after.shapes * (np.diag(MASSES) @ before.shapes), axis=0)) - 1.0).max() < 1e-10
+    terms = {t.name: t for t in stiffness_terms(model, [])}
+    assert sorted(terms) == ["1:1", "1:1-2:1", "2:1-3:1", "3:1"]  # 2:1 has no spring to ground
+    calibrated = calibrated_model(model, [terms["1:1-2:1"], terms["3:1"]], [1.1, 0.9], [], [])
+    expected = STIFFNESS + 0.1 * 1.0e4 * np.array([[1, -1, 0], [-1, 1, 0], [0, 0, 0]]) \
+        - 0.1 * 5.0e3 * np.diag([0, 0, 1.0])
+    assert np.allclose(calibrated.stiffness.numpy(), expected, rtol=0, atol=1e-9)
+    damped = calibrated_model(model, [], [], [0, 2], [1.5, 0.8])
+    assert modal_damping_ratios(damped) / modal_damping_ratios(model) == pytest.approx([1.5, 1.0, 0.8], rel=1e-10)

@@ -3,16 +3,18 @@
 A GVT engineer updates the linear model on the lowest force level, where the joints behave
 linearly, before looking for a nonlinearity at the higher ones: an FE model is rarely within the
 noise of a test (a few per cent of stiffness spread over the structure), and a nonlinear candidate
-fitted on top of such errors absorbs them and is misnamed. The calibration here changes the natural
-frequency and the damping ratio of every model mode inside the analysis band and keeps the mode
-shapes:
+fitted on top of such errors absorbs them and is misnamed. The calibration here is a sensitivity
+update of the physical stiffness of every connection and of the damping ratio of every observed
+in-band mode:
 
-    K' = K + sum_j w_j^2 (s_j^2 - 1) (M phi_j)(M phi_j)',
-    C' = C + sum_j 2 zeta_j w_j (s_j z_j - 1) (M phi_j)(M phi_j)',
+    K' = K + sum_c (f_c - 1) k_c b_c b_c',
+    C' = C + sum_j 2 zeta_j w_j (z_j - 1) (M phi_j)(M phi_j)',
 
-with mass-normalised shapes ``phi_j``, so that mode ``j`` has the frequency ``s_j w_j`` and the
-damping ratio ``z_j zeta_j`` (exactly, for the modal part of ``C``). The factors ``s_j``, ``z_j``
-are fitted by Levenberg-Marquardt on the estimation run of the lowest force level.
+with ``k_c`` the nominal stiffness of connection ``c`` (``b_c`` its localisation vector) and the
+nominal mass-normalised shapes ``phi_j``. A change of frequencies alone cannot do: spring errors
+also change the mode shapes, and at 2 % errors per spring the shapes alone left a gap of 10-100
+times the noise. The factors are fitted by Levenberg-Marquardt on the estimation run of the lowest
+force level; a connection or mode whose factor leaves the plausible range is left as it is.
 
 The calibrated model then tells a linear discrepancy from a nonlinear one: a linear model error
 leaves every level with about the same relative gap, a nonlinear effect leaves the higher levels
@@ -30,15 +32,18 @@ from ..model import StructuralModel
 from .fit import FitResult, FitStatus, fit_parameters
 from .free_response import BAND_MARGIN
 from .frf_runs import FrfRun, frf_gap, frf_residuals, frf_segments
+from .candidates import LINEAR_DAMPING, LINEAR_STIFFNESS, Location
+from .candidates import connections as connections_of
 from .localised import NotConverged
 from .measurements import MeasuredRun
+from .update import modal_damping_ratios
 from .simulate import SimulationConfig, Simulator, residual_segments, run_gaps, weighted_residuals
 
-FREQUENCY_FACTORS = (0.8, 1.25)
+STIFFNESS_FACTORS = (0.5, 2.0)
 DAMPING_FACTORS = (0.1, 10.0)
-"""Plausible linear-model corrections. A mode the lowest level hardly excites takes any value in the
-fit (a damping factor of 1e5 was seen on the test bed) and then dominates the higher levels'
-residual; such a mode is left as it is and the others are refitted."""
+"""Plausible linear-model corrections. A parameter the lowest level hardly constrains takes any
+value in the fit (a damping factor of 1e5 was seen on the test bed) and then dominates the higher
+levels' residual; such a parameter is left as it is and the others are refitted."""
 LEVEL_FACTOR = 2.0
 """A run whose calibrated gap exceeds this factor times the calibration run's (and its own noise
 floor's ``NONE_FACTOR``) shows a level-dependent, i.e. nonlinear, discrepancy."""
@@ -49,7 +54,9 @@ CALIBRATION_ITERATIONS = 6
 class LinearCalibration:
     """The lowest level's linear calibration and the calibrated gaps of every estimation run.
 
-    modes : 0-based model modes calibrated; frequency_factors, damping_factors : ``s_j``, ``z_j``
+    stiffness_terms, stiffness_factors : calibrated stiffness terms (connections, or modes on a model with
+        too many connections) and their factors ``f``
+    modes, damping_factors : 0-based model modes and their damping-ratio factors ``z_j``
     run : the calibration run's name; gap_before, gap_after : its gap on the nominal and calibrated model
     run_gaps : calibrated gap of each estimation run (time histories, then FRF runs), by name
     level_dependent : whether some run's calibrated gap lies beyond :data:`LEVEL_FACTOR` of the
@@ -57,9 +64,12 @@ class LinearCalibration:
     model : the calibrated model
     """
 
+    stiffness_terms: tuple[StiffnessTerm, ...]
+    stiffness_factors: np.ndarray
     modes: tuple[int, ...]
-    frequency_factors: np.ndarray
     damping_factors: np.ndarray
+    stiffness_sigma: np.ndarray
+    damping_sigma: np.ndarray
     run: str
     gap_before: float
     gap_after: float
@@ -67,13 +77,36 @@ class LinearCalibration:
     level_dependent: bool
     model: StructuralModel
 
+    def localised_error(self) -> LocalisedError | None:
+        """The calibrated factor that stands out most from the others of its kind (stiffness terms,
+        damping factors), in robust standard deviations (1.4826 MAD) of the others; ``None`` when
+        no kind has 3 others to compare with."""
+        best = None
+        for kind, names, factors, sigmas in (
+                (LINEAR_STIFFNESS, [t.name for t in self.stiffness_terms], self.stiffness_factors,
+                 self.stiffness_sigma),
+                (LINEAR_DAMPING, list(self.modes), self.damping_factors, self.damping_sigma)):
+            factors = np.asarray(factors, dtype=float)
+            for position in range(factors.size):
+                others = np.delete(factors, position)
+                if others.size < 3:
+                    continue
+                spread = 1.4826 * float(np.median(np.abs(others - np.median(others))))
+                deviation = abs(float(factors[position]) - 1.0)
+                score = float("inf") if spread == 0.0 else deviation / spread
+                if best is None or score > best.sigmas:
+                    best = LocalisedError(kind, names[position], float(factors[position]), float(sigmas[position]),
+                                          score, self.stiffness_terms[position] if kind == LINEAR_STIFFNESS else None)
+        return best
+
     def as_dict(self, model: StructuralModel) -> dict[str, Any]:
-        freq = model.linear_modes().freq_hz
+        freq, calibrated = model.linear_modes().freq_hz, self.model.linear_modes().freq_hz
         return {"run": self.run, "gap_before": self.gap_before, "gap_after": self.gap_after,
                 "level_dependent": self.level_dependent, "run_gaps": self.run_gaps,
-                "modes": [{"mode": j + 1, "freq_hz_nominal": float(freq[j]), "freq_hz": float(freq[j] * s),
-                           "frequency_factor": float(s), "damping_factor": float(z)}
-                          for j, s, z in zip(self.modes, self.frequency_factors, self.damping_factors)]}
+                "stiffness": [{"term": t.name, "stiffness_nominal": t.nominal, "factor": float(f)}
+                              for t, f in zip(self.stiffness_terms, self.stiffness_factors)],
+                "modes": [{"mode": j + 1, "freq_hz_nominal": float(freq[j]), "freq_hz": float(calibrated[j]),
+                           "damping_factor": float(z)} for j, z in zip(self.modes, self.damping_factors)]}
 
 
 def in_band_modes(model: StructuralModel, band: tuple[float, float]) -> list[int]:
@@ -82,17 +115,84 @@ def in_band_modes(model: StructuralModel, band: tuple[float, float]) -> list[int
     return [j for j, f in enumerate(freq) if f > 0 and band[0] * (1 - BAND_MARGIN) <= f <= band[1] * (1 + BAND_MARGIN)]
 
 
-def calibrated_model(model: StructuralModel, modes: Sequence[int], frequency_factors: Sequence[float],
-                     damping_factors: Sequence[float]) -> StructuralModel:
-    """``model`` with modes ``modes`` at ``s_j`` times their frequency and ``z_j`` times their damping ratio."""
+@dataclass(frozen=True)
+class LocalisedError:
+    """A calibrated factor that may be a localised linear error.
+
+    kind : ``linear_stiffness_error`` or ``linear_damping_error``; name : its term (a connection name,
+    ``"mode j"``) or 0-based mode; factor, sigma : the calibrated factor and its standard deviation;
+    sigmas : its distance from 1 in robust standard deviations of the others; term : the stiffness term
+    """
+
+    kind: str
+    name: str | int
+    factor: float
+    sigma: float
+    sigmas: float
+    term: StiffnessTerm | None = None
+
+    def effect(self, model: StructuralModel) -> dict[str, Any]:
+        """The report's effect entry: a stiffness change ``k`` [N/m] or a damping-ratio change ``dzeta``."""
+        if self.kind == LINEAR_STIFFNESS:
+            labels = self.term.name.split("-") if not self.term.name.startswith("mode ") else []
+            value, sigma, key = (self.factor - 1.0) * self.term.nominal, self.sigma * self.term.nominal, "k"
+            entry = {"type": self.kind, "dofs": labels}
+            if not labels:
+                entry["mode"] = int(self.term.name.split()[1])
+        else:
+            zeta = float(modal_damping_ratios(model)[self.name])
+            value, sigma, key = (self.factor - 1.0) * zeta, self.sigma * zeta, "dzeta"
+            entry = {"type": self.kind, "dofs": [], "mode": self.name + 1}
+        return {**entry, "parameters": {key: value}, "uncertainty": {key: sigma},
+                "factor": self.factor, "robust_sigmas": self.sigmas, "fixed": {}}
+
+
+MAX_CONNECTIONS = 40
+"""Above this many connections (a reduced, dense model couples every pair of DOFs) the stiffness is
+calibrated mode by mode instead: ``w_j^2`` times ``f_j``, shapes kept."""
+
+
+@dataclass(frozen=True)
+class StiffnessTerm:
+    """One calibrated stiffness: ``K' = K + (f - 1) nominal v v'``.
+
+    name : a connection's name (``"a-b"``) or ``"mode j"`` (1-based); vector : ``b_c`` or ``M phi_j`` (n,);
+    nominal : the connection's stiffness [N/m], or ``w_j^2`` [1/s^2] of a mass-normalised mode
+    """
+
+    name: str
+    vector: np.ndarray
+    nominal: float
+
+
+def connection_stiffness(model: StructuralModel, connection: Location) -> float:
+    """Nominal stiffness [N/m] of a connection: ``-K_ij`` between two DOFs, the row sum to ground."""
+    stiffness = model.stiffness.numpy()
+    index = connection.indices(model)
+    return float(-stiffness[index[0], index[1]] if len(index) == 2 else stiffness[index[0]].sum())
+
+
+def stiffness_terms(model: StructuralModel, modes: Sequence[int]) -> list[StiffnessTerm]:
+    """Every connection with a positive stiffness, or the ``modes`` when there are more than :data:`MAX_CONNECTIONS`."""
+    connections = [c for c in connections_of(model) if connection_stiffness(model, c) > 0]
+    if len(connections) <= MAX_CONNECTIONS:
+        return [StiffnessTerm(c.name, c.vector(model), connection_stiffness(model, c)) for c in connections]
     linear = model.linear_modes()
-    modes = list(modes)
-    left = model.mass.numpy() @ linear.shapes[:, modes]
-    omega = linear.omega[modes]
-    s, z = np.asarray(frequency_factors, dtype=float), np.asarray(damping_factors, dtype=float)
-    modal_damping = np.diag(linear.shapes[:, modes].T @ model.damping.numpy() @ linear.shapes[:, modes])
-    stiffness = model.stiffness.numpy() + (left * (omega**2 * (s**2 - 1.0))) @ left.T
-    damping = model.damping.numpy() + (left * (modal_damping * (s * z - 1.0))) @ left.T
+    return [StiffnessTerm(f"mode {j + 1}", model.mass.numpy() @ linear.shapes[:, j], float(linear.omega[j] ** 2))
+            for j in modes]
+
+
+def calibrated_model(model: StructuralModel, terms: Sequence[StiffnessTerm], stiffness_factors: Sequence[float],
+                     modes: Sequence[int], damping_factors: Sequence[float]) -> StructuralModel:
+    """``model`` with each stiffness term times ``f`` and each mode's damping ratio times ``z_j``."""
+    stiffness = model.stiffness.numpy().copy()
+    for term, factor in zip(terms, stiffness_factors):
+        stiffness += (float(factor) - 1.0) * term.nominal * np.outer(term.vector, term.vector)
+    linear = model.linear_modes()
+    shapes = linear.shapes[:, list(modes)]
+    left = model.mass.numpy() @ shapes
+    modal_damping = np.diag(shapes.T @ model.damping.numpy() @ shapes)
+    damping = model.damping.numpy() + (left * (modal_damping * (np.asarray(damping_factors, dtype=float) - 1.0))) @ left.T
     return StructuralModel(model.mass, stiffness, list(model.elements), dof_labels=model.dof_labels,
                            name=model.name, damping=damping)
 
@@ -127,17 +227,18 @@ class _Gaps:
         return sum(len(r.channels) for r in self.runs) + sum(len(r.channels) for r in self.frf_runs)
 
 
-def _fit_factors(model: StructuralModel, modes: Sequence[int], lowest: _Gaps) -> FitResult | None:
-    """Frequency and damping factors of ``modes`` fitted on the calibration run (``None`` if it diverges)."""
-    m = len(modes)
+def _fit_factors(model: StructuralModel, connections: Sequence[StiffnessTerm], modes: Sequence[int], lowest: _Gaps
+                 ) -> FitResult | None:
+    """Stiffness and damping factors fitted on the calibration run (``None`` if the fit diverges)."""
+    k = len(connections)
 
     def residual(values: np.ndarray) -> np.ndarray:
         try:
-            return lowest.residual(calibrated_model(model, modes, values[:m], values[m:]))
+            return lowest.residual(calibrated_model(model, connections, values[:k], modes, values[k:]))
         except (np.linalg.LinAlgError, ValueError) as err:  # a factor that makes K or C unusable
             raise NotConverged(f"calibration factors {values.tolist()}: {err}") from None
 
-    fit = fit_parameters(residual, np.ones(2 * m), n_pairs=lowest.n_pairs, segments=lowest.segments,
+    fit = fit_parameters(residual, np.ones(k + len(modes)), n_pairs=lowest.n_pairs, segments=lowest.segments,
                          max_iterations=CALIBRATION_ITERATIONS)
     return None if fit.status == FitStatus.DIVERGED else fit
 
@@ -176,19 +277,21 @@ def calibrate_lowest_level(
     nominal_gap = lowest.gaps(model)[0]
     if floor is not None and nominal_gap <= none_factor * floor:
         return None
+    connections = stiffness_terms(model, modes)
     while True:
-        fit = _fit_factors(model, modes, lowest)
+        if not connections and not modes:
+            return None
+        fit = _fit_factors(model, connections, modes, lowest)
         if fit is None:
             return None
-        m = len(modes)
-        plausible = [(FREQUENCY_FACTORS[0] <= s <= FREQUENCY_FACTORS[1]) and (DAMPING_FACTORS[0] <= z <= DAMPING_FACTORS[1])
-                     for s, z in zip(fit.values[:m], fit.values[m:])]
-        if all(plausible):
+        k = len(connections)
+        stiff_ok = [STIFFNESS_FACTORS[0] <= f <= STIFFNESS_FACTORS[1] for f in fit.values[:k]]
+        damp_ok = [DAMPING_FACTORS[0] <= z <= DAMPING_FACTORS[1] for z in fit.values[k:]]
+        if all(stiff_ok) and all(damp_ok):
             break
-        modes = [j for j, ok in zip(modes, plausible) if ok]
-        if not modes:
-            return None
-    calibrated = calibrated_model(model, modes, fit.values[:m], fit.values[m:])
+        connections = [c for c, ok in zip(connections, stiff_ok) if ok]
+        modes = [j for j, ok in zip(modes, damp_ok) if ok]
+    calibrated = calibrated_model(model, connections, fit.values[:k], modes, fit.values[k:])
     every = _Gaps(runs, frf_runs, config)
     gaps = every.gaps(calibrated)
     calibration_gap = gaps[index if kind == "time" else len(runs) + index]
@@ -196,6 +299,7 @@ def calibrate_lowest_level(
     reference = max(calibration_gap, floor or 0.0)
     level_dependent = any(g > max(LEVEL_FACTOR * reference, none_factor * (f or 0.0)) for g, f in zip(gaps, floors))
     names = [r.name for r in runs] + [r.name for r in frf_runs]
-    return LinearCalibration(tuple(modes), fit.values[:m].copy(), fit.values[m:].copy(),
+    return LinearCalibration(tuple(connections), fit.values[:k].copy(), tuple(modes), fit.values[k:].copy(),
+                             fit.sigma[:k].copy(), fit.sigma[k:].copy(),
                              names[index if kind == "time" else len(runs) + index], nominal_gap, calibration_gap,
                              dict(zip(names, gaps)), level_dependent, calibrated)

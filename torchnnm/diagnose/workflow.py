@@ -51,16 +51,11 @@ from .simulate import (
 from .update import write_updated_model
 
 GAP_METRIC = "normalised RMS response error over all runs"
-LOCALISED_SHARE = 0.75
+OUTLIER_SIGMAS = 4.0
 """A level-independent discrepancy is named a localised linear error (one connection's stiffness, one
-mode's damping) when that explains at least this share of what the calibration of every in-band mode
-explains on the estimation runs; otherwise the nominal model's linear errors are spread out."""
-
-
-def _localised_share(nominal: np.ndarray, localised_cost: float, calibrated: np.ndarray) -> float:
-    """``(cost_nominal - cost_localised) / (cost_nominal - cost_calibrated)`` on the estimation residual."""
-    nominal_cost, calibrated_cost = float(nominal @ nominal), float(calibrated @ calibrated)
-    return (nominal_cost - localised_cost) / max(nominal_cost - calibrated_cost, 1e-300)
+mode's damping) when the calibration's factor there lies at least this many robust standard
+deviations (1.4826 x the median absolute deviation) of the other factors away from 1; otherwise the
+nominal model's linear errors are spread over the structure and the answer is ``none``."""
 SHORTLIST_SHARE = 0.1
 """A screened candidate is fitted only if it explains at least this share of what the best one explains."""
 NONE_FACTOR = 2.0
@@ -298,7 +293,8 @@ def diagnose(
     linear_only = calibration is not None and not calibration.level_dependent
     if calibration is not None:
         say("calibrate", f"{calibration.run}: gap {calibration.gap_before:.4f} -> {calibration.gap_after:.4f} with the "
-                         f"frequencies and damping of modes {[j + 1 for j in calibration.modes]}; the other levels "
+                         f"stiffness of {len(calibration.stiffness_terms)} connections (or modes) and the damping of modes "
+                         f"{[j + 1 for j in calibration.modes]}; the estimation runs "
                          + ", ".join(f"{g:.4f}" for g in calibration.run_gaps.values())
                          + (": level-dependent, a nonlinear effect is looked for on the calibrated model"
                             if calibration.level_dependent else ": no level dependence, a linear model error"))
@@ -306,7 +302,10 @@ def diagnose(
     # 2. Name
     locations = ([Location.parse(entry) for entry in config.locations] if config.locations is not None
                  else connections(model))
-    if estimation and all(r.states is not None for r in estimation):
+    if linear_only:  # the calibration has estimated every connection and mode: name from its factors
+        method, method_reason = "calibration", "a level-independent discrepancy: the lowest level's linear calibration"
+        hypotheses, localisation = [], []
+    elif estimation and all(r.states is not None for r in estimation):
         method, method_reason = choose_method(working, config.screening)
         working_before = before if working is model else [s.numpy() for s in Simulator(working, runs, sim_config)()]
         screened = screen(working, estimation, locations, sim_config, method=method,
@@ -319,14 +318,12 @@ def diagnose(
     else:
         raise ValueError(f"{campaign_path}: the estimation runs measure only some DOFs and there are more modes "
                          "in the band than sensors, so the motion at the connections cannot be reconstructed")
-    if linear_only:
-        hypotheses = [h for h in hypotheses if h.type in (NONE, LINEAR_STIFFNESS, LINEAR_DAMPING)]
     say("name", f"screened on the {method} error ({method_reason}): "
                 + ", ".join(f"{h.type}@{h.location.name if h.location else h.mode}" for h in hypotheses[:4]))
     residual_of = EstimationResidual(working, estimation, estimation_frf, sim_config)
     none_residual = residual_of([])
     fitted: list[FittedCandidate] = []
-    if not at_noise:
+    if not at_noise and not linear_only:
         best_reduction = max((h.rss_reduction for h in hypotheses), default=0.0)
         pool = [h for h in hypotheses if h.rss_reduction >= max(config.min_improvement,
                                                                  SHORTLIST_SHARE * best_reduction)]
@@ -351,6 +348,21 @@ def diagnose(
     if at_noise:
         decision = (f"the nominal model reproduces every run to within {NONE_FACTOR:g} x its noise floor: "
                     "there is nothing to explain")
+    elif linear_only:
+        working = calibration.model  # the update: every connection and mode as calibrated
+        localised = calibration.localised_error()
+        if localised is None or localised.sigmas < OUTLIER_SIGMAS:
+            decision = ("no localised effect: the discrepancy does not depend on the level, and no factor of the "
+                        "lowest level's calibration stands out from the others"
+                        + ("" if localised is None else f" (largest: {localised.name}, {localised.sigmas:.1f} robust "
+                                                        f"standard deviations < {OUTLIER_SIGMAS:g})")
+                        + ": the nominal model has linear errors spread over the structure; the updated model is the "
+                          "calibrated one")
+        else:
+            effect = localised.effect(model)
+            decision = (f"accepted: {effect['type']} at {localised.name}: the discrepancy does not depend on the level, "
+                        f"and this factor of the lowest level's calibration lies {localised.sigmas:.1f} robust standard "
+                        f"deviations (>= {OUTLIER_SIGMAS:g}) from the others; the updated model is the calibrated one")
     elif not fitted:
         decision = "no candidate could be fitted (every simulation diverged); the gap is left unexplained"
     elif not (useful := rank([c for c in fitted if c.fit.cost < float(none_residual @ none_residual)],
@@ -420,18 +432,6 @@ def diagnose(
             decision = (f"accepted: {choice.hypothesis.type} has the lowest estimation gap of the fitted candidates"
                         f"{' that validate' if replaced and validated else ''} (probability {choice.probability:.2f}; 'none' is "
                         f"{t_none:.1f} standard errors worse){tie_note}{replaced_note}{calibration_note}")
-    if linear_only and added:
-        share = _localised_share(none_residual, final.cost,
-                                 EstimationResidual(calibration.model, estimation, estimation_frf, sim_config)([]))
-        if share < LOCALISED_SHARE:
-            decision = (f"no localised effect: the discrepancy does not depend on the level, and the best localised "
-                        f"linear error ({effect['type']} at {effect.get('connections', effect['dofs'])}) explains "
-                        f"{share:.0%} of what the calibration of the in-band modes explains (< {LOCALISED_SHARE:.0%}): "
-                        "the nominal model has linear errors spread over the structure; the updated model is "
-                        "the calibrated one")
-            effect = {"type": NONE, "dofs": [], "parameters": {}, "uncertainty": {}}
-            added, tables, stiffness_changes, damping_changes, ties, final = [], [], [], None, [], None
-            working = calibration.model
     say("add", decision)
     comment = (f"Updated by torchnnm diagnose from {model_path.name} and {campaign_path.name}.\n"
                f"Effect: {effect['type']} at {effect.get('connections', effect['dofs'])} ({decision}).")
