@@ -2,9 +2,11 @@
 
 The generator is checked against truths of its own (closed-form FRF, energy balance, the sign of a
 backbone shift, dissipation of the Jenkins element); its files are read back through torchnnm's
-reader; then diagnose must meet the issue's goals on two short campaigns: a hidden hardening
-cubic-with-quintic spring (right type, right connection, validation gap at least halved) and a
-campaign with nothing hidden (``none``).
+reader; then diagnose must meet the issue's goals on short campaigns: a hidden hardening
+cubic-with-quintic spring (right type, right connection, validation gap at least halved), a
+campaign with nothing hidden (``none``), a stepped-sine softening cubic, and two campaigns whose
+nominal model has 2 % random errors on every spring: nothing hidden (``none``: the errors are
+spread out) and a Bouc-Wen / Jenkins friction joint (``friction`` at its connection).
 """
 from __future__ import annotations
 
@@ -61,8 +63,14 @@ def testbed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     # Stepped sine at 5 levels, 3 DOFs without a sensor, a pure softening cubic (its k3 is comparable).
     stepped_cubic = he.draw_spec("chain", "cubic_stiffness", 3)
     assert stepped_cubic.kind == "stepped" and stepped_cubic.n_unmeasured > 0
+    # 2 % random errors on every spring of the nominal model and filtered noise (seed 1's pattern).
+    with_errors = {"levels": FAST_LEVELS}
+    none_errors = _short("chain", "none", 1, **with_errors)
+    jenkins = _short("chain", "friction", 1, **with_errors)
+    assert none_errors.linear_errors == jenkins.linear_errors == 0.02
     return {"cubic": he.generate(cubic, out), "none": he.generate(none, out), "stepped": he.generate(stepped, out),
-            "stepped_cubic": he.generate(stepped_cubic, out)}
+            "stepped_cubic": he.generate(stepped_cubic, out), "none_linear_errors": he.generate(none_errors, out),
+            "jenkins_linear_errors": he.generate(jenkins, out)}
 
 
 def test_generator_shares_no_code_with_torchnnm() -> None:
@@ -148,7 +156,7 @@ def test_campaign_reads_back_through_torchnnm(testbed: dict[str, Path]) -> None:
         assert len(measured) == model.n_dofs - len(truth["unmeasured_dofs"])
 
 
-@pytest.mark.parametrize("name", ["cubic", "none", "stepped_cubic"])
+@pytest.mark.parametrize("name", ["cubic", "none", "stepped_cubic", "none_linear_errors", "jenkins_linear_errors"])
 def test_diagnose_meets_the_goals_on_the_testbed(testbed: dict[str, Path], tmp_path: Path, name: str) -> None:
     from torchnnm.diagnose import diagnose
 
