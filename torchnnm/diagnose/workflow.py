@@ -288,7 +288,7 @@ def diagnose(
         none_factor=NONE_FACTOR,
         observed=None if excitation is None else [m - 1 for m, _, seen, _ in excitation.modes if seen])
     # A level-dependent discrepancy is looked for on the calibrated linear model; a level-independent
-    # one is a linear model error, named on the nominal model among the linear candidates.
+    # one is a linear model error, named from the calibration's factors (stage 3).
     working = calibration.model if calibration is not None and calibration.level_dependent else model
     linear_only = calibration is not None and not calibration.level_dependent
     if calibration is not None:
