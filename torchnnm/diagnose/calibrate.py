@@ -17,8 +17,8 @@ times the noise. The factors are fitted by Levenberg-Marquardt on the estimation
 force level; a connection or mode whose factor leaves the plausible range is left as it is.
 
 The calibrated model then tells a linear discrepancy from a nonlinear one: a linear model error
-leaves every level with about the same relative gap, a nonlinear effect leaves the higher levels
-with more. :data:`LEVEL_FACTOR` is the line between them.
+leaves every level with about the same relative gap, before the calibration and after it; a
+nonlinear effect does not. :data:`LEVEL_FACTOR` and :data:`LEVEL_SPREAD` are the lines between them.
 """
 from __future__ import annotations
 
@@ -44,6 +44,14 @@ DAMPING_FACTORS = (0.1, 10.0)
 """Plausible linear-model corrections. A parameter the lowest level hardly constrains takes any
 value in the fit (a damping factor of 1e5 was seen on the test bed) and then dominates the higher
 levels' residual; such a parameter is left as it is and the others are refitted."""
+OWN_SIGMAS = 4.0
+"""A calibrated factor is a candidate localised error only this many of its own standard deviations
+away from the others (a 0.8 % damping change with a 38 % uncertainty stood out of equally small ones)."""
+LEVEL_SPREAD = 0.1
+"""A linear model error leaves the same relative gap at every level: nominal gaps that differ by more
+than this share from the calibration run's make the discrepancy level-dependent (a Coulomb joint's
+gap fell from 0.33 to 0.21 with the level, and the linear calibration could not explain its lowest
+level better than 30x its noise floor)."""
 LEVEL_FACTOR = 2.0
 """A run whose calibrated gap exceeds this factor times the calibration run's (and its own noise
 floor's ``NONE_FACTOR``) shows a level-dependent, i.e. nonlinear, discrepancy."""
@@ -60,6 +68,7 @@ class LinearCalibration:
     run : the calibration run's name; gap_before, gap_after : its gap on the nominal and calibrated model
     run_gaps : calibrated gap of each estimation run (time histories, then FRF runs), by name
     level_dependent : whether some run's calibrated gap lies beyond :data:`LEVEL_FACTOR` of the
+        calibration run's, or its nominal gap differs by more than :data:`LEVEL_SPREAD` from the
         calibration run's (module docstring)
     model : the calibrated model
     """
@@ -79,8 +88,9 @@ class LinearCalibration:
 
     def localised_error(self) -> LocalisedError | None:
         """The calibrated factor that stands out most from the others of its kind (stiffness terms,
-        damping factors), in robust standard deviations (1.4826 MAD) of the others; ``None`` when
-        no kind has 3 others to compare with."""
+        damping factors): its distance from their median in robust standard deviations (1.4826 MAD)
+        of them, among the factors at least :data:`OWN_SIGMAS` of their own standard deviations from
+        that median; ``None`` when there is no such factor with 3 others to compare with."""
         best = None
         for kind, names, factors, sigmas in (
                 (LINEAR_STIFFNESS, [t.name for t in self.stiffness_terms], self.stiffness_factors,
@@ -92,7 +102,9 @@ class LinearCalibration:
                 if others.size < 3:
                     continue
                 spread = 1.4826 * float(np.median(np.abs(others - np.median(others))))
-                deviation = abs(float(factors[position]) - 1.0)
+                deviation = abs(float(factors[position]) - float(np.median(others)))
+                if not deviation >= OWN_SIGMAS * float(sigmas[position]):
+                    continue  # not significant against the factor's own uncertainty
                 score = float("inf") if spread == 0.0 else deviation / spread
                 if best is None or score > best.sigmas:
                     best = LocalisedError(kind, names[position], float(factors[position]), float(sigmas[position]),
@@ -293,11 +305,12 @@ def calibrate_lowest_level(
         modes = [j for j, ok in zip(modes, damp_ok) if ok]
     calibrated = calibrated_model(model, connections, fit.values[:k], modes, fit.values[k:])
     every = _Gaps(runs, frf_runs, config)
-    gaps = every.gaps(calibrated)
+    gaps, nominal_gaps = every.gaps(calibrated), every.gaps(model)
     calibration_gap = gaps[index if kind == "time" else len(runs) + index]
     floors = list(noise_floors) + [None] * len(frf_runs)
     reference = max(calibration_gap, floor or 0.0)
-    level_dependent = any(g > max(LEVEL_FACTOR * reference, none_factor * (f or 0.0)) for g, f in zip(gaps, floors))
+    level_dependent = any(g > max(LEVEL_FACTOR * reference, none_factor * (f or 0.0)) for g, f in zip(gaps, floors)) \
+        or any(abs(g - nominal_gap) > LEVEL_SPREAD * nominal_gap for g in nominal_gaps)
     names = [r.name for r in runs] + [r.name for r in frf_runs]
     return LinearCalibration(tuple(connections), fit.values[:k].copy(), tuple(modes), fit.values[k:].copy(),
                              fit.sigma[:k].copy(), fit.sigma[k:].copy(),
