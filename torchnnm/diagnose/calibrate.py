@@ -274,7 +274,9 @@ def calibrate_lowest_level(
 
     Returns ``None`` when there is nothing to calibrate: fewer than two force levels, no mode in the
     band, or a lowest level the nominal model already reproduces to within ``none_factor`` of its
-    noise floor.
+    noise floor; and when the lowest level is the one the nominal model misses most (by more than
+    :data:`LEVEL_SPREAD`): the effect is strongest there (a Coulomb joint), and a linear calibration
+    would absorb it.
     """
     levels = [(run.amplitude, "time", i) for i, run in enumerate(runs)]
     levels += [(run.amplitude, "frf", i) for i, run in enumerate(frf_runs)]
@@ -288,6 +290,10 @@ def calibrate_lowest_level(
     floor = noise_floors[index] if kind == "time" else None
     nominal_gap = lowest.gaps(model)[0]
     if floor is not None and nominal_gap <= none_factor * floor:
+        return None
+    every = _Gaps(runs, frf_runs, config)
+    nominal_gaps = every.gaps(model)
+    if nominal_gap > (1.0 + LEVEL_SPREAD) * min(nominal_gaps):
         return None
     connections = stiffness_terms(model, modes)
     while True:
@@ -304,8 +310,7 @@ def calibrate_lowest_level(
         connections = [c for c, ok in zip(connections, stiff_ok) if ok]
         modes = [j for j, ok in zip(modes, damp_ok) if ok]
     calibrated = calibrated_model(model, connections, fit.values[:k], modes, fit.values[k:])
-    every = _Gaps(runs, frf_runs, config)
-    gaps, nominal_gaps = every.gaps(calibrated), every.gaps(model)
+    gaps = every.gaps(calibrated)
     calibration_gap = gaps[index if kind == "time" else len(runs) + index]
     floors = list(noise_floors) + [None] * len(frf_runs)
     reference = max(calibration_gap, floor or 0.0)
