@@ -83,3 +83,8 @@ def test_an_intact_store_needs_no_repair_and_a_lost_npz_cannot_be_repaired(tmp_p
     message = capsys.readouterr().out
     assert "cannot be repaired" in message and "branch.npz" in message and "--overwrite" in message
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # nothing changed, no backup folder
+
+
+def test_a_folder_without_a_store_is_named(tmp_path, capsys):
+    assert main(["repair", str(tmp_path)]) == ExitCode.BAD_INPUT
+    assert "holds no branch store" in capsys.readouterr().err

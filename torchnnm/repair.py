@@ -108,6 +108,8 @@ def repair_store(directory: str | Path, *, header_columns: tuple[str, ...] = ())
     directory = Path(directory)
     if not directory.is_dir():
         raise FileNotFoundError(f"{directory}: not a folder")
+    if not any((directory / name).is_file() for name in ("branch.csv", "branch.npz", "run.json")):
+        raise FileNotFoundError(f"{directory}: holds no branch store (no branch.csv, branch.npz or run.json)")
     problems = store_problems(directory)
     if not problems:
         return RepairResult(RepairOutcome.NOTHING_TO_REPAIR, [], message=f"{directory}: the store is intact")
