@@ -260,6 +260,7 @@ def calibrate_lowest_level(
     runs: Sequence[MeasuredRun],
     frf_runs: Sequence[FrfRun],
     noise_floors: Sequence[float | None],
+    nominal_gaps: Sequence[float],
     config: SimulationConfig,
     *,
     none_factor: float,
@@ -268,6 +269,7 @@ def calibrate_lowest_level(
     """Calibrate on the lowest-level estimation run and judge the level dependence (module docstring).
 
     runs, frf_runs : the estimation runs; noise_floors : per time-history run (``None`` unknown)
+    nominal_gaps : the nominal model's gap of each run, time histories then FRF runs (the Find stage's)
     none_factor : a run within this factor of its noise floor needs no explanation
     observed : 0-based modes the excitation analysis found excited and coherent (default: every
         in-band mode); only these are calibrated
@@ -288,11 +290,9 @@ def calibrate_lowest_level(
     _, kind, index = min(levels)
     lowest = _Gaps([runs[index]] if kind == "time" else [], [frf_runs[index]] if kind == "frf" else [], config)
     floor = noise_floors[index] if kind == "time" else None
-    nominal_gap = lowest.gaps(model)[0]
+    nominal_gap = nominal_gaps[index if kind == "time" else len(runs) + index]
     if floor is not None and nominal_gap <= none_factor * floor:
         return None
-    every = _Gaps(runs, frf_runs, config)
-    nominal_gaps = every.gaps(model)
     if nominal_gap > (1.0 + LEVEL_SPREAD) * min(nominal_gaps):
         return None
     connections = stiffness_terms(model, modes)
@@ -310,7 +310,7 @@ def calibrate_lowest_level(
         connections = [c for c, ok in zip(connections, stiff_ok) if ok]
         modes = [j for j, ok in zip(modes, damp_ok) if ok]
     calibrated = calibrated_model(model, connections, fit.values[:k], modes, fit.values[k:])
-    gaps = every.gaps(calibrated)
+    gaps = _Gaps(runs, frf_runs, config).gaps(calibrated)
     calibration_gap = gaps[index if kind == "time" else len(runs) + index]
     floors = list(noise_floors) + [None] * len(frf_runs)
     reference = max(calibration_gap, floor or 0.0)

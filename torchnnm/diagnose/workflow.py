@@ -284,7 +284,9 @@ def diagnose(
     at_noise = bool(runs) and not frf_runs and all(f is not None and g <= NONE_FACTOR * f
                                                     for g, f in zip(gaps_before, noise))
     calibration = None if at_noise else calibrate_lowest_level(
-        model, estimation, estimation_frf, [f for r, f in zip(runs, noise) if r.use == "estimation"], sim_config,
+        model, estimation, estimation_frf, [f for r, f in zip(runs, noise) if r.use == "estimation"],
+        [g for r, g in zip(runs, gaps_before) if r.use == "estimation"]
+        + [g for r, g in zip(frf_runs, frf_gaps_before) if r.use == "estimation"], sim_config,
         none_factor=NONE_FACTOR,
         observed=None if excitation is None else [m - 1 for m, _, seen, _ in excitation.modes if seen])
     # A level-dependent discrepancy is looked for on the calibrated linear model; a level-independent
