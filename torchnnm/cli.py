@@ -19,25 +19,15 @@ import math
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import torch
-
-from .batch import BranchOutcome, run_experiment
-from .branch import CSV_COLUMNS, read_branch, store_problems
-from .compare import compare_runs
+# Only light modules here: each command imports what it runs (torch, Dask, matplotlib, TensorBoard),
+# so that --help, argument errors and `examples` start in well under a second.
 from .diagnose import command as diagnose_command
-from .continuation import BranchPoint, ContinuationConfig, StepSizeConfig, StopConfig
-from .events import DetectionConfig
 from .examples import example_path, list_examples
-from .floquet import FloquetConfig
-from .experiment import load_experiment
-from .integrators import make_integrator
-from .io import ModelFileError, load_model
-from .newton import NewtonConfig
-from .nnm import STABILITY_COLUMNS, compute_branch
-from .repair import RepairOutcome, repair_store
-from .progress import ProgressBoard
-from .tensorboard_log import BranchLogger
+
+if TYPE_CHECKING:
+    from .continuation import BranchPoint
 
 
 class ExitCode(enum.IntEnum):
@@ -127,7 +117,7 @@ def _build_parser() -> argparse.ArgumentParser:
     backbone.add_argument("--reuse-final-jacobian", action="store_true",
                           help="with --no-detection: a converged point keeps its last Newton iterate's "
                                "Jacobian (one monodromy integration less per point)")
-    backbone.add_argument("--resonance-max-ratio", type=float, default=DetectionConfig().resonance_max_ratio,
+    backbone.add_argument("--resonance-max-ratio", type=float, default=None,
                           help="follow the multiplier pairs of the coupled linear modes up to this frequency "
                                "ratio to the NNM, to find k:1 internal resonances narrower than a step (0: off)")
     backbone.add_argument("--resume", action="store_true",
@@ -163,6 +153,8 @@ def _build_parser() -> argparse.ArgumentParser:
 
 def _resolve_model(text: str) -> Path:
     """An existing file first, then a built-in example of that name (said so), else a clear error."""
+    from .io import ModelFileError
+
     path = Path(text)
     if path.is_file():
         return path
@@ -184,6 +176,18 @@ def _progress(point: BranchPoint) -> None:
 
 
 def _run_backbone(args: argparse.Namespace) -> int:
+    import torch
+
+    from .branch import read_branch, store_problems
+    from .continuation import ContinuationConfig, StepSizeConfig, StopConfig
+    from .events import DetectionConfig
+    from .floquet import FloquetConfig
+    from .integrators import make_integrator
+    from .io import load_model
+    from .newton import NewtonConfig
+    from .nnm import compute_branch
+    from .progress import ProgressBoard
+
     torch.set_num_threads(args.threads)
     model = load_model(_resolve_model(args.model))
     config = ContinuationConfig(
@@ -196,7 +200,10 @@ def _run_backbone(args: argparse.Namespace) -> int:
                         freq_min_hz=args.freq_min, freq_max_hz=args.freq_max, max_points=args.max_points),
         max_turn_deg=args.max_turn,
         floquet=FloquetConfig(drift_tol=args.drift_tol),
-        detection=DetectionConfig(enabled=not args.no_detection, resonance_max_ratio=args.resonance_max_ratio),
+        # The option's default is DetectionConfig's, read here so that building the parser needs no torch.
+        detection=DetectionConfig(enabled=not args.no_detection,
+                                  resonance_max_ratio=args.resonance_max_ratio if args.resonance_max_ratio is not None
+                                  else DetectionConfig.resonance_max_ratio),
     )
     if args.tongue_points < 1:
         raise ValueError(f"--tongue-points must be >= 1, got {args.tongue_points}")
@@ -215,6 +222,8 @@ def _run_backbone(args: argparse.Namespace) -> int:
         hooks.append(board.point_callback(name) if board.enabled else _progress)
     logger = None
     if args.logdir is not None:
+        from .tensorboard_log import BranchLogger
+
         stored = (read_branch(args.out) if args.resume and (args.out / "branch.csv").is_file()
                   and not store_problems(args.out) else None)
         if stored is not None and len(stored):
@@ -245,6 +254,12 @@ def _run_backbone(args: argparse.Namespace) -> int:
 
 
 def _run_experiment(args: argparse.Namespace) -> int:
+    import torch
+
+    from .batch import BranchOutcome, run_experiment
+    from .experiment import load_experiment
+    from .progress import ProgressBoard
+
     experiment = load_experiment(args.experiment, args.overrides)
     torch.set_num_threads(experiment.batch.threads)
     specs = experiment.branches()
@@ -268,6 +283,8 @@ def _run_experiment(args: argparse.Namespace) -> int:
 
 
 def _run_compare(args: argparse.Namespace) -> int:
+    from .compare import compare_runs
+
     if args.energies < 1:
         raise ValueError(f"--energies must be >= 1, got {args.energies}")
     result = compare_runs(args.run_a, args.run_b, n_energies=args.energies, plot=args.plot)
@@ -278,6 +295,10 @@ def _run_compare(args: argparse.Namespace) -> int:
 
 
 def _run_repair(args: argparse.Namespace) -> int:
+    from .branch import CSV_COLUMNS
+    from .nnm import STABILITY_COLUMNS
+    from .repair import RepairOutcome, repair_store
+
     result = repair_store(args.folder, header_columns=CSV_COLUMNS + STABILITY_COLUMNS)
     print(f"torchnnm repair: {result.message}")
     return ExitCode.FAILED if result.outcome == RepairOutcome.UNREPAIRABLE else ExitCode.OK
@@ -286,6 +307,8 @@ def _run_repair(args: argparse.Namespace) -> int:
 def _interrupted(args: argparse.Namespace) -> str:
     """One line on what Ctrl-C left and how to go on."""
     if args.command == "backbone":
+        from .branch import read_branch
+
         stored = args.out / "branch.csv"
         n = len(read_branch(args.out)) if stored.is_file() else 0
         return (f"interrupted: {n} points kept in {stored}; continue with the same command and --resume"
@@ -319,7 +342,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConnectionError as err:
         print(f"torchnnm: error: {err}", file=sys.stderr)
         return ExitCode.CONNECTION
-    except (ModelFileError, ValueError, FileNotFoundError) as err:
+    except (ValueError, FileNotFoundError) as err:  # a ModelFileError is a ValueError
         print(f"torchnnm: error: {err}", file=sys.stderr)
         return ExitCode.BAD_INPUT
     except OSError as err:  # a folder where a file is wanted, no permission, disk full, ...

@@ -6,16 +6,17 @@ a region of the plot.
 """
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
 _EVENT_MARKERS = {"fold": ("s", "tab:purple"), "bp": ("o", "tab:red"),
                   "pd": ("^", "tab:green"), "ns": ("D", "tab:orange")}
@@ -57,7 +58,19 @@ class CloseUp:
     title: str = field(default="close-up")
 
 
-def _draw(axes: plt.Axes, curves: Sequence[FepCurve], markers: Sequence[FepMarker]) -> None:
+@functools.cache
+def _pyplot():
+    """``matplotlib.pyplot`` on the Agg backend (files only, no display), selected before pyplot is
+    imported; imported on first use, so that importing this module (and the CLI) does not load matplotlib."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _draw(axes: Axes, curves: Sequence[FepCurve], markers: Sequence[FepMarker]) -> None:
     tongues = 0
     for number, curve in enumerate(curves):
         if curve.tongue:
@@ -102,7 +115,7 @@ def plot_fep(
 ) -> Path:
     """Draw frequency [Hz] against energy [J] (log scale) and save it to ``path`` (PNG)."""
     columns = 2 if close_up is not None else 1
-    figure, axes = plt.subplots(1, columns, figsize=(7.0 * columns, 4.5), dpi=120, squeeze=False)
+    figure, axes = _pyplot().subplots(1, columns, figsize=(7.0 * columns, 4.5), dpi=120, squeeze=False)
     main = axes[0, 0]
     _draw(main, curves, markers)
     main.set_xlabel("Energy [J] (log scale)")
@@ -128,8 +141,8 @@ def plot_comparison(pairs: Sequence[tuple[FepCurve, FepCurve, Any]], path: str |
     """Two runs' branches with their points marked (A circles, B crosses), and below them the
     relative frequency difference ``(f_B - f_A) / f_A`` at the common energies of each pair
     (``pairs``: curve A, curve B and the :class:`~torchnnm.compare.BranchDifference`)."""
-    figure, (top, bottom) = plt.subplots(2, 1, figsize=(7.0, 6.5), dpi=120, sharex=True,
-                                         gridspec_kw={"height_ratios": [2, 1]})
+    figure, (top, bottom) = _pyplot().subplots(2, 1, figsize=(7.0, 6.5), dpi=120, sharex=True,
+                                              gridspec_kw={"height_ratios": [2, 1]})
     for number, (a, b, difference) in enumerate(pairs):
         colour = f"C{number % 10}"
         top.plot(a.energy, a.freq_hz, "-o", color=colour, markersize=3, markerfacecolor="none", label=a.label)
@@ -150,10 +163,10 @@ def plot_comparison(pairs: Sequence[tuple[FepCurve, FepCurve, Any]], path: str |
     return save_figure(figure, path)
 
 
-def save_figure(figure: plt.Figure, path: str | Path) -> Path:
+def save_figure(figure: Figure, path: str | Path) -> Path:
     """Lay out ``figure``, write it to ``path`` (format from the suffix), close it; return the path."""
     figure.tight_layout()
     path = Path(path)
     figure.savefig(path)
-    plt.close(figure)
+    _pyplot().close(figure)
     return path

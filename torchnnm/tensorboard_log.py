@@ -16,7 +16,6 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import matplotlib.pyplot as plt
 import numpy as np
 
 from .branch import Branch
@@ -132,8 +131,10 @@ class BranchLogger:
         self._writer.flush()
 
     def _log_fep(self, step: int) -> None:
+        from matplotlib.image import imread  # matplotlib only when a plot is logged
+
         path = plot_fep([FepCurve(self.label, np.array(self._energy), np.array(self._freq_hz))],
                         self.logdir / "fep_so_far.png", title=self.label)
-        image = plt.imread(path)[..., :3]
+        image = imread(path)[..., :3]
         self._writer.add_image("fep", image, step, dataformats="HWC")
         self._fep_step = step

@@ -9,7 +9,17 @@ effect, add it to the model, show the gap shrink.
 - :mod:`~torchnnm.diagnose.fit`, :mod:`~torchnnm.diagnose.update`: output-error fit, updated model file;
 - :mod:`~torchnnm.diagnose.report`, :mod:`~torchnnm.diagnose.workflow`: the report and :func:`diagnose`.
 """
-from .candidates import EFFECT_TYPES, CandidateSpec, candidate_specs
-from .workflow import GAP_METRIC, DiagnoseConfig, diagnose
+from importlib import import_module
+
+# The names are imported on first use (PEP 562), so that the command line registers `diagnose`
+# (torchnnm.diagnose.command) without loading torch.
+_EXPORTS = {"EFFECT_TYPES": "candidates", "CandidateSpec": "candidates", "candidate_specs": "candidates",
+            "GAP_METRIC": "workflow", "DiagnoseConfig": "workflow", "diagnose": "workflow"}
 
 __all__ = ["EFFECT_TYPES", "GAP_METRIC", "CandidateSpec", "DiagnoseConfig", "candidate_specs", "diagnose"]
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(import_module(f".{_EXPORTS[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

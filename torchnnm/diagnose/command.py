@@ -8,9 +8,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .screening import METHODS
-from .simulate import INITIAL_STATES
-from .workflow import DiagnoseConfig, diagnose
+from .choices import INITIAL_STATES, METHODS
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -60,6 +58,8 @@ def parse_location(text: str) -> tuple:
 
 def run(args: argparse.Namespace) -> int:
     """Run the diagnosis for parsed ``args``; returns the exit status (2 for invalid input)."""
+    from .workflow import DiagnoseConfig, diagnose  # torch: only once the command runs
+
     locations = tuple(parse_location(item) for item in args.location) if args.location else None
     if Path(args.out).exists() and not Path(args.out).is_dir():
         print(f"torchnnm diagnose: error: --out {args.out}: is a file, not a folder", file=sys.stderr)

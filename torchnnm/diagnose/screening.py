@@ -47,11 +47,11 @@ from .candidates import (
     candidate_specs,
     resolved_fixed,
 )
+from .choices import METHODS
 from .feedback import LinearResponse
 from .measurements import MeasuredRun
 from .simulate import SimulationConfig, effective_samples, weighted_residuals
 
-METHODS = ("output", "equation")
 AUTO_CONDITION = 1e6  # cond(M) above which "auto" ranks on the output error
 
 

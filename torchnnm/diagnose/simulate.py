@@ -27,12 +27,12 @@ import torch
 from ..elements import AbstractElement
 from ..gvt.integrate import integrate_sampled
 from ..model import StructuralModel
+from .choices import INITIAL_STATES
 from .free_response import BAND_MARGIN, add_fitted_free_response, free_response_basis
 from .localised import LocalisedSimulator, NotConverged, supported
 from .measurements import MeasuredRun
 
 DTYPE = torch.float64
-INITIAL_STATES = ("rest", "measured", "fitted")
 
 
 @dataclass(frozen=True)
