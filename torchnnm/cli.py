@@ -84,7 +84,8 @@ def _build_parser() -> argparse.ArgumentParser:
     backbone.add_argument("--freq-min", type=float, default=0.0, help="stop below this frequency [Hz]")
     backbone.add_argument("--freq-max", type=float, default=math.inf, help="stop above this frequency [Hz]")
     backbone.add_argument("--max-points", type=int, default=500, help="stop after this many points")
-    backbone.add_argument("--tol", type=_positive, default=1e-6, help="Newton tolerance on ||H||/||z0||")
+    backbone.add_argument("--tol", type=_positive, default=None,
+                          help="Newton tolerance on ||H||/||z0|| (default 1e-9)")
     backbone.add_argument("--max-iterations", type=int, default=8, help="Newton iterations per step")
     backbone.add_argument("--ds", type=_positive, default=None,
                           help="first relative step (default 0.05, within --ds-min and --ds-max)")
@@ -94,10 +95,12 @@ def _build_parser() -> argparse.ArgumentParser:
                           help="branch-jumping guard: largest tangent turn per step [deg]")
     backbone.add_argument("--phase", choices=("velocity", "orthogonal"), default="velocity",
                           help="phase condition: velocity (v_j(0)=0) or orthogonal (general, any periodic orbit)")
-    backbone.add_argument("--integrator", default="torchdiffeq", help="integrator name from the registry")
+    backbone.add_argument("--integrator", default=None,
+                          help="integrator name from the registry: fixed_dopri8 (default), torchdiffeq, modal_splitting")
     backbone.add_argument("--method", default="dopri8", help="torchdiffeq method (dopri8, dopri5, rk4, ...)")
-    backbone.add_argument("--rtol", type=_positive, default=1e-10,
-                          help="integrator tolerance relative to the orbit size")
+    backbone.add_argument("--rtol", type=_positive, default=None,
+                          help="integrator tolerance relative to the orbit size (default: fixed_dopri8 1e-11, "
+                               "torchdiffeq 1e-10)")
     backbone.add_argument("--steps-per-period", type=int, default=256,
                           help="modal_splitting: smallest number of steps per period")
     backbone.add_argument("--cutoff-hz", type=_positive, default=None,
@@ -182,7 +185,7 @@ def _run_backbone(args: argparse.Namespace) -> int:
     from .continuation import ContinuationConfig, StepSizeConfig, StopConfig
     from .events import DetectionConfig
     from .floquet import FloquetConfig
-    from .integrators import make_integrator
+    from .integrators import DEFAULT_INTEGRATOR, TorchdiffeqIntegrator, make_integrator
     from .io import load_model
     from .newton import NewtonConfig
     from .nnm import compute_branch
@@ -191,7 +194,8 @@ def _run_backbone(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     model = load_model(_resolve_model(args.model))
     config = ContinuationConfig(
-        newton=NewtonConfig(tol=args.tol, max_iterations=args.max_iterations,
+        newton=NewtonConfig(tol=args.tol if args.tol is not None else NewtonConfig.tol,
+                            max_iterations=args.max_iterations,
                             reuse_final_jacobian=args.reuse_final_jacobian),
         # One rule with `run`: 0 < ds_min <= ds <= ds_max, else StepSizeConfig says which is wrong.
         step=StepSizeConfig(ds=args.ds if args.ds is not None else min(max(StepSizeConfig.ds, args.ds_min), args.ds_max),
@@ -208,11 +212,15 @@ def _run_backbone(args: argparse.Namespace) -> int:
     if args.tongue_points < 1:
         raise ValueError(f"--tongue-points must be >= 1, got {args.tongue_points}")
     options: dict = {}
-    if args.integrator == "torchdiffeq":
-        options = {"method": args.method, "rtol": args.rtol, "atol": args.rtol}
-    elif args.integrator == "modal_splitting":
+    integrator_name = args.integrator if args.integrator is not None else DEFAULT_INTEGRATOR
+    if integrator_name == "torchdiffeq":
+        rtol = args.rtol if args.rtol is not None else TorchdiffeqIntegrator.rtol
+        options = {"method": args.method, "rtol": rtol, "atol": rtol}
+    elif integrator_name == "fixed_dopri8" and args.rtol is not None:
+        options = {"rtol": args.rtol}
+    elif integrator_name == "modal_splitting":
         options = {"steps_per_period": args.steps_per_period, "cutoff_hz": args.cutoff_hz}
-    integrator = make_integrator(args.integrator, **options)
+    integrator = make_integrator(integrator_name, **options)
     print(f"torchnnm backbone: model '{model.name}' ({model.n_dofs} DOFs), mode {args.mode}, "
           f"energy up to {args.energy_max:g} J -> {args.out}", flush=True)
     name = f"{model.name}_mode{args.mode}"

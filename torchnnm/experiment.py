@@ -12,13 +12,12 @@ Example (``experiments/twodof_fep.toml``)::
     [continuation]              # step-size rule and controller settings (ds, ds_min, ds_max, ...)
     ds = 0.05
     [newton]                    # corrector: tol, max_iterations, divergence_factor
-    tol = 1e-6
+    tol = 1e-9
     [stop]                      # energy_max, energy_min, freq_min_hz, freq_max_hz, max_points
     energy_max = 100.0
     [integrator]                # name from the registry, then that integrator's options
-    name = "torchdiffeq"
-    method = "dopri8"
-    rtol = 1e-10
+    name = "fixed_dopri8"         # or "torchdiffeq" (method = "dopri8", ...), "modal_splitting"
+    rtol = 1e-11
     [sweep]                     # optional: one branch per mode and value
     parameter = "nonlinearity[0].k3"    # or "stiffness_scale" (factor on the linear K)
     values = [0.25, 0.5, 1.0]
@@ -60,7 +59,7 @@ import torch
 from .continuation import ContinuationConfig, StepSizeConfig
 from .elements import ELEMENT_TYPES, ElementSpecError
 from .examples import example_path, list_examples
-from .integrators import INTEGRATORS, AbstractIntegrator, make_integrator
+from .integrators import DEFAULT_INTEGRATOR, INTEGRATORS, AbstractIntegrator, make_integrator
 from .io import ModelFileError, load_model
 from .io.model_file import read_toml
 from .model import StructuralModel
@@ -405,7 +404,7 @@ def _build(reader: _Reader, document: Mapping[str, Any]) -> ExperimentConfig:
 
 
 def _integrator(reader: _Reader, table: Mapping[str, Any]) -> tuple[str, tuple[tuple[str, Any], ...]]:
-    name = reader.value({"integrator": table}, "integrator", "name", str, "torchdiffeq")
+    name = reader.value({"integrator": table}, "integrator", "name", str, DEFAULT_INTEGRATOR)
     if name not in INTEGRATORS:
         raise reader.fail("integrator", "name", f"unknown integrator {name!r}; available: {sorted(INTEGRATORS)}")
     cls = INTEGRATORS[name]

@@ -29,7 +29,8 @@ from .shooting import ShootingEvaluation, ShootingProblem
 class NewtonConfig:
     """Corrector settings.
 
-    tol : convergence threshold on ``||H|| / ||z0||`` (seed: 1e-6)
+    tol : convergence threshold on ``||H|| / ||z0||`` (the seed used 1e-6; 1e-9 gives frequencies to
+        about 1e-10 with the default integrator, whose discrete map is smooth enough for it)
     max_iterations : corrections before giving up
     divergence_factor : stop early when the residual grows by this factor over the best one
     max_stalls : stop early after this many corrections that did not reduce the residual
@@ -42,7 +43,7 @@ class NewtonConfig:
         monodromy of the converged orbit itself.
     """
 
-    tol: float = 1e-6
+    tol: float = 1e-9
     max_iterations: int = 8
     divergence_factor: float = 1e3
     max_stalls: int = 2

@@ -23,7 +23,7 @@ from .continuation import (
 from .continuation.controller import harmonic_fractions
 from .floquet import floquet_analysis
 from .flow import Flow
-from .integrators import AbstractIntegrator, TorchdiffeqIntegrator
+from .integrators import DEFAULT_INTEGRATOR, AbstractIntegrator, make_integrator
 from .integrators.base import state_scale
 from .model import StructuralModel
 from .fingerprint import fingerprint_changes, model_fingerprint
@@ -231,7 +231,7 @@ def compute_branch(
     backbone beyond a tongue from :func:`torchnnm.detour.past_tongue`); its ``phase_dof`` sets the
     velocity phase condition.
     """
-    integrator = integrator if integrator is not None else TorchdiffeqIntegrator()
+    integrator = integrator if integrator is not None else make_integrator(DEFAULT_INTEGRATOR)
     left_out = tuple(f"{e.type_name} ({e.extra_repr()})" for e in model.elements if not e.conservative)
     fingerprinted = model
     if left_out:  # the NNM is a periodic orbit of the conservative part

@@ -144,6 +144,15 @@ class ConnectionElement(AbstractElement):
         """
         return torch.stack([e.law(d[..., i], d_dot[..., i]) for i, e in enumerate(elements)], -1)
 
+    @classmethod
+    def stacked_law_function(
+        cls, elements: Sequence[ConnectionElement]
+    ) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+        """:meth:`stacked_law` bound to ``elements``, for callers that evaluate it every stage: a class
+        may gather its parameters into tensors once here instead of on every call."""
+        members = list(elements)
+        return lambda d, d_dot: cls.stacked_law(members, d, d_dot)
+
     def force(self, x: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
         scalar = self.law(self.deformation(x), self.deformation(v))
         return scalar.unsqueeze(-1) * self.localisation

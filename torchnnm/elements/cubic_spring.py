@@ -37,6 +37,11 @@ class CubicSpring(ConnectionElement):
         return d.new_tensor([e.k3 for e in elements]) * d**3
 
     @classmethod
+    def stacked_law_function(cls, elements: Sequence[CubicSpring]) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+        k3 = torch.tensor([e.k3 for e in elements], dtype=torch.float64)
+        return lambda d, d_dot: k3 * (d * d * d)
+
+    @classmethod
     def from_spec(
         cls, spec: Mapping[str, Any], resolve_dof: Callable[[str, str], int], n_dofs: int
     ) -> CubicSpring:

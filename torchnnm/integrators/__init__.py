@@ -8,10 +8,16 @@ from __future__ import annotations
 from typing import Any
 
 from .base import AbstractIntegrator, IntegrationError, Propagation
+from .fixed_dopri8 import FixedStepDopri8Integrator
 from .modal_splitting import ModalSplittingIntegrator
 from .torchdiffeq_solver import TorchdiffeqIntegrator
 
 INTEGRATORS: dict[str, type[AbstractIntegrator]] = {}
+
+DEFAULT_INTEGRATOR = "fixed_dopri8"
+"""What backbones use unless told otherwise: the same Dormand-Prince 8 as torchdiffeq's, at an
+error-chosen fixed step count and with far fewer torch operations per stage (checked against
+torchdiffeq's adaptive ``dopri8`` in the tests)."""
 
 
 def register_integrator(cls: type[AbstractIntegrator]) -> type[AbstractIntegrator]:
@@ -32,9 +38,12 @@ def make_integrator(name: str, **options: Any) -> AbstractIntegrator:
 
 register_integrator(TorchdiffeqIntegrator)
 register_integrator(ModalSplittingIntegrator)
+register_integrator(FixedStepDopri8Integrator)
 
 __all__ = [
     "AbstractIntegrator",
+    "DEFAULT_INTEGRATOR",
+    "FixedStepDopri8Integrator",
     "INTEGRATORS",
     "IntegrationError",
     "ModalSplittingIntegrator",
