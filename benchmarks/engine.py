@@ -34,7 +34,9 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -44,10 +46,19 @@ from torchnnm.elements import CubicSpring
 from torchnnm.events import DetectionConfig
 from torchnnm.examples import example_path
 from torchnnm.flow import Flow
-from torchnnm.integrators import AbstractIntegrator, ModalSplittingIntegrator, TorchdiffeqIntegrator
+from torchnnm.integrators import (
+    AbstractIntegrator,
+    FixedStepDopri8Integrator,
+    ModalSplittingIntegrator,
+    TorchdiffeqIntegrator,
+)
 from torchnnm.io import load_model
 from torchnnm.model import StructuralModel
 from torchnnm.shooting import ShootingProblem, VelocityPhase
+
+
+ROOT = Path(__file__).resolve().parents[1]
+ROWS = ("peers", "per-evaluation", "twodof", "twodof-fixed", "chain100", "chain100-fixed", "chain100-splitting")
 
 
 def chain_model(n: int = 100, *, seed: int = 0) -> StructuralModel:
@@ -65,6 +76,13 @@ def chain_model(n: int = 100, *, seed: int = 0) -> StructuralModel:
     stiffness = 2.0 * np.eye(n) - np.eye(n, k=1) - np.eye(n, k=-1)
     elements = [CubicSpring(n, [9], 1.0), CubicSpring(n, [49, 50], 2.0), CubicSpring(n, [89], 0.5)]
     return StructuralModel(np.diag(masses), stiffness, elements, name=f"chain{n}")
+
+
+def peer_chain() -> StructuralModel:
+    """The peers' 10-DOF chain: unit masses and springs, softening k3 = -0.05 between DOFs 5 and 6."""
+    n = 10
+    stiffness = 2.0 * np.eye(n) - np.eye(n, k=1) - np.eye(n, k=-1)
+    return StructuralModel(np.eye(n), stiffness, [CubicSpring(n, [4, 5], -0.05)], name="chain10")
 
 
 def backbone(model: StructuralModel, points: int, start_factor: float,
@@ -138,10 +156,64 @@ def measure(name: str, model: StructuralModel, points: int, repeats: int, start_
     return row
 
 
+def numpy_field_and_tangent(model: StructuralModel):
+    """A plain NumPy ``(z, Phi) -> (g(z), dg/dz Phi)`` of a cubic-spring model: what a user writes."""
+    n = model.n_dofs
+    minv_k = model.minv_stiffness.numpy()
+    minv = model.mass_inverse.numpy()
+    basis = np.stack([e.localisation.numpy() for e in model.elements], axis=1)  # (n, m)
+    k3 = np.array([e.k3 for e in model.elements])
+    spread = minv @ basis
+
+    def evaluate(z: np.ndarray, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x, v = z[:n], z[n:]
+        d = basis.T @ x
+        accel = -minv_k @ x - spread @ (k3 * d**3)
+        stiffness = minv_k + (spread * (3.0 * k3 * d**2)) @ basis.T
+        return np.concatenate([v, accel]), np.concatenate([phi[n:], -stiffness @ phi[:n]])
+
+    return evaluate
+
+
+def per_evaluation(name: str, model: StructuralModel, energy_factor: float, repeats: int, *, mode: int = 1) -> dict:
+    """Cost [us] of one batched vector-field plus tangent evaluation: torchnnm's, all in (a whole
+    period with the monodromy at its chosen step count, divided by its evaluations, so the
+    Runge-Kutta bookkeeping is included), against the plain NumPy function alone."""
+    start = linear_mode_start(model, mode, energy=energy_factor * linear_mode_start(model, mode).energy)
+    flow = Flow(model, FixedStepDopri8Integrator())
+    flow.evaluate(start.z0, start.period)  # settles the step count: the timed calls integrate once each
+    costs = []
+    for _ in range(repeats):
+        began = time.perf_counter()
+        result = flow.evaluate(start.z0, start.period)
+        costs.append((time.perf_counter() - began) / result.n_rhs_evals)
+    evaluate = numpy_field_and_tangent(model)
+    z, phi = start.z0.numpy(), np.eye(2 * model.n_dofs)
+    calls = 2000
+    plain = []
+    for _ in range(repeats):
+        began = time.perf_counter()
+        for _ in range(calls):
+            evaluate(z, phi)
+        plain.append((time.perf_counter() - began) / calls)
+    mine, numpy_s = statistics.median(costs), statistics.median(plain)
+    print(f"[per-evaluation] {name:9s} {model.n_dofs:4d} DOFs: torchnnm fixed_dopri8 {mine * 1e6:7.1f} us "
+          f"(whole RK stage, trajectory + {2 * model.n_dofs} tangents), plain NumPy field + tangent "
+          f"{numpy_s * 1e6:7.1f} us: ratio {mine / numpy_s:.2f}", flush=True)
+    return {"model": name, "torchnnm_us": mine * 1e6, "numpy_us": numpy_s * 1e6}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--models", nargs="+", choices=("twodof", "chain100", "chain100-splitting"),
-                        default=["twodof", "chain100", "chain100-splitting"], help="which rows to run")
+    parser.add_argument("--models", nargs="+", choices=ROWS, default=list(ROWS), help="which rows to run")
+    parser.add_argument("--peer-problems", nargs="+", choices=("twodof", "chain1", "chain2"),
+                        default=["twodof", "chain1", "chain2"], help="problems of the peers row")
+    parser.add_argument("--peer-repeats", type=int, default=3, help="whole-process runs per tool (median)")
+    parser.add_argument("--peers-dir", type=Path, default=ROOT.parent / "shared" / "peers",
+                        help="the peer scripts (../shared/peers)")
+    parser.add_argument("--peer-python", default=sys.executable,
+                        help="Python with the peers' packages (bice, bifpy, scipy)")
+    parser.add_argument("--work", type=Path, default=Path("runs") / "engine-peers", help="peer runs' folders")
     parser.add_argument("--repeats", type=int, default=3, help="monodromy evaluations per method")
     parser.add_argument("--twodof-points", type=int, default=12, help="backbone points, 2-DOF")
     parser.add_argument("--chain-points", type=int, default=4, help="backbone points, chain, dopri8")
@@ -153,13 +225,29 @@ def main() -> None:
                         help="chain start energy as a multiple of the default start energy")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    if "peers" in args.models:
+        import peer_runs
+
+        print("[peers] whole-process wall time, medians of alternating runs; error against tests/reference.py",
+              flush=True)
+        peer_runs.compare(args.peer_problems, args.peer_repeats, args.peers_dir, args.peer_python, args.work)
+    if "per-evaluation" in args.models:
+        per_evaluation("twodof", load_model(example_path("twodof")), 1e3, args.repeats)
+        per_evaluation("chain10", peer_chain(), 1.0, args.repeats, mode=2)
+        per_evaluation("chain100", chain_model(100), args.chain_start_factor, args.repeats)
     rows = []
-    if "twodof" in args.models:
-        rows.append(measure("twodof", load_model(example_path("twodof")), args.twodof_points,
-                            args.repeats, args.twodof_start_factor, TorchdiffeqIntegrator()))
-    if "chain100" in args.models:
-        rows.append(measure("chain100", chain_model(100), args.chain_points, args.repeats,
-                            args.chain_start_factor, TorchdiffeqIntegrator()))
+    for name, model_name, integrator in (("twodof", "twodof", TorchdiffeqIntegrator()),
+                                         ("twodof-fixed", "twodof", FixedStepDopri8Integrator()),
+                                         ("chain100", "chain100", TorchdiffeqIntegrator()),
+                                         ("chain100-fixed", "chain100", FixedStepDopri8Integrator())):
+        if name not in args.models:
+            continue
+        if model_name == "twodof":
+            rows.append(measure(name, load_model(example_path("twodof")), args.twodof_points,
+                                args.repeats, args.twodof_start_factor, integrator))
+        else:
+            rows.append(measure(name, chain_model(100), args.chain_points, args.repeats,
+                                args.chain_start_factor, integrator))
     if "chain100-splitting" in args.models:
         splitting = ModalSplittingIntegrator(steps_per_period=args.splitting_steps)
         rows.append(measure("chain100-splitting", chain_model(100), args.splitting_points, args.repeats,
@@ -168,7 +256,10 @@ def main() -> None:
               f"{'1st pt s':>8} {'Newton/pt':>9} {'(mean)':>6} {'Phi batched s':>13} {'Phi FD s':>9} "
               f"{'RHS b/FD':>11} {'|b-FD|/|b|':>10} {'vs dopri8':>9}")
     print()
-    print("medians; one thread; Newton tol 1e-6; dopri8 rtol 1e-10 unless the row says splitting")
+    if not rows:
+        return
+    print("medians; one thread; Newton tol: the default for each integrator; torchdiffeq dopri8 rtol 1e-10, "
+          "fixed: fixed_dopri8 at its defaults, splitting: modal_splitting")
     print(header)
     print("-" * len(header))
     for r in rows:

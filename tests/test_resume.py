@@ -17,8 +17,8 @@ from torchnnm.cli import main
 from torchnnm.experiment import load_experiment
 from torchnnm.nnm import STABILITY_COLUMNS
 
-BACKBONE = ["backbone", "twodof", "--mode", "1", "--energy-max", "1", "--max-points", "7",
-            "--rtol", "1e-8", "--ds", "0.2", "--ds-max", "0.5", "--quiet"]
+BACKBONE = ["backbone", "twodof", "--mode", "1", "--energy-max", "100", "--max-points", "25",
+            "--ds", "0.2", "--ds-max", "0.5", "--quiet"]
 EXPERIMENT = """\
 [experiment]
 model = "twodof"
@@ -83,7 +83,7 @@ def _assert_same_branch(resumed: Path, reference: Path) -> None:
 def test_killed_backbone_resumes_to_the_uninterrupted_branch(tmp_path):
     _kill_after([*BACKBONE, "--out", str(tmp_path / "killed")], tmp_path / "killed" / "branch.csv", 3, tmp_path)
     survived = len(read_branch(tmp_path / "killed"))
-    assert 3 <= survived < 7
+    assert 3 <= survived < 25
     assert main([*BACKBONE, "--out", str(tmp_path / "killed"), "--resume"]) == 0
     assert main([*BACKBONE, "--out", str(tmp_path / "reference")]) == 0
     _assert_same_branch(tmp_path / "killed", tmp_path / "reference")

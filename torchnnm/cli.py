@@ -85,7 +85,8 @@ def _build_parser() -> argparse.ArgumentParser:
     backbone.add_argument("--freq-max", type=float, default=math.inf, help="stop above this frequency [Hz]")
     backbone.add_argument("--max-points", type=int, default=500, help="stop after this many points")
     backbone.add_argument("--tol", type=_positive, default=None,
-                          help="Newton tolerance on ||H||/||z0|| (default 1e-9)")
+                          help="Newton tolerance on ||H||/||z0|| (default 1e-9, or 100 x the integrator's "
+                               "rtol where that is larger)")
     backbone.add_argument("--max-iterations", type=int, default=8, help="Newton iterations per step")
     backbone.add_argument("--ds", type=_positive, default=None,
                           help="first relative step (default 0.05, within --ds-min and --ds-max)")
@@ -194,8 +195,7 @@ def _run_backbone(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     model = load_model(_resolve_model(args.model))
     config = ContinuationConfig(
-        newton=NewtonConfig(tol=args.tol if args.tol is not None else NewtonConfig.tol,
-                            max_iterations=args.max_iterations,
+        newton=NewtonConfig(tol=args.tol, max_iterations=args.max_iterations,
                             reuse_final_jacobian=args.reuse_final_jacobian),
         # One rule with `run`: 0 < ds_min <= ds <= ds_max, else StepSizeConfig says which is wrong.
         step=StepSizeConfig(ds=args.ds if args.ds is not None else min(max(StepSizeConfig.ds, args.ds_min), args.ds_max),

@@ -403,8 +403,19 @@ def _build(reader: _Reader, document: Mapping[str, Any]) -> ExperimentConfig:
     )
 
 
+def _unnamed_integrator(table: Mapping[str, Any]) -> str:
+    """The integrator of a table without ``name``: the default, or torchdiffeq when an option is one
+    that only torchdiffeq has (``method``, ``atol``: files written when torchdiffeq was the default)."""
+    def options_of(name: str) -> set[str]:
+        return {f.name for f in dataclasses.fields(INTEGRATORS[name]) if f.init}
+
+    if set(table) & (options_of("torchdiffeq") - options_of(DEFAULT_INTEGRATOR)):
+        return "torchdiffeq"
+    return DEFAULT_INTEGRATOR
+
+
 def _integrator(reader: _Reader, table: Mapping[str, Any]) -> tuple[str, tuple[tuple[str, Any], ...]]:
-    name = reader.value({"integrator": table}, "integrator", "name", str, DEFAULT_INTEGRATOR)
+    name = reader.value({"integrator": table}, "integrator", "name", str, _unnamed_integrator(table))
     if name not in INTEGRATORS:
         raise reader.fail("integrator", "name", f"unknown integrator {name!r}; available: {sorted(INTEGRATORS)}")
     cls = INTEGRATORS[name]

@@ -21,16 +21,23 @@ from dataclasses import dataclass, field
 
 import torch
 
-from .integrators.base import IntegrationError, state_scale
+from .integrators.base import AbstractIntegrator, IntegrationError, state_scale, supported_newton_tol
 from .shooting import ShootingEvaluation, ShootingProblem
+
+
+DEFAULT_TOL = 1e-9
+"""Newton's default threshold: with the default integrator, whose discrete map is smooth, it gives
+NNM frequencies to about 1e-10 (2-DOF S11+ to 130 J: largest error 5.4e-11 against
+``tests/reference.py``; 1e-6, the seed's value, left 1e-7)."""
 
 
 @dataclass(frozen=True)
 class NewtonConfig:
     """Corrector settings.
 
-    tol : convergence threshold on ``||H|| / ||z0||`` (the seed used 1e-6; 1e-9 gives frequencies to
-        about 1e-10 with the default integrator, whose discrete map is smooth enough for it)
+    tol : convergence threshold on ``||H|| / ||z0||``; ``None`` (default): ``DEFAULT_TOL``, or what
+        the integrator's accuracy supports where that is larger (:func:`supported_newton_tol`:
+        100 x its ``rtol``). The seed used 1e-6.
     max_iterations : corrections before giving up
     divergence_factor : stop early when the residual grows by this factor over the best one
     max_stalls : stop early after this many corrections that did not reduce the residual
@@ -43,14 +50,20 @@ class NewtonConfig:
         monodromy of the converged orbit itself.
     """
 
-    tol: float = 1e-9
+    tol: float | None = None
     max_iterations: int = 8
     divergence_factor: float = 1e3
     max_stalls: int = 2
     reuse_final_jacobian: bool = False
 
+    def tolerance_for(self, integrator: AbstractIntegrator) -> float:
+        """The threshold used with ``integrator``: ``tol``, or its default (see the class docstring)."""
+        if self.tol is not None:
+            return self.tol
+        return max(DEFAULT_TOL, supported_newton_tol(integrator))
+
     def __post_init__(self) -> None:
-        if not self.tol > 0:
+        if self.tol is not None and not self.tol > 0:
             raise ValueError(f"newton tol must be positive, got {self.tol}")
         if self.max_iterations < 1:
             raise ValueError(f"newton max_iterations must be >= 1, got {self.max_iterations}")
@@ -151,6 +164,7 @@ def correct(
     """
     history: list[float] = []
     n_rhs = 0
+    tol = config.tolerance_for(problem.flow.integrator)
     try:
         evaluation = problem.evaluate(z0, period)
     except IntegrationError as err:
@@ -159,8 +173,8 @@ def correct(
     for iteration in range(config.max_iterations + 1):
         residual = evaluation.relative_residual
         history.append(residual)
-        phase_ok = abs(float(_scaled_residual(evaluation, scaling)[-1])) < config.tol
-        if residual < config.tol and phase_ok:
+        phase_ok = abs(float(_scaled_residual(evaluation, scaling)[-1])) < tol
+        if residual < tol and phase_ok:
             return CorrectionResult(True, evaluation, iteration, tuple(history), n_rhs, "converged")
         if not torch.isfinite(evaluation.residual).all():
             return CorrectionResult(False, evaluation, iteration, tuple(history), n_rhs,
@@ -190,8 +204,8 @@ def correct(
             if config.reuse_final_jacobian:
                 trial = problem.evaluate(z0, period, jacobian_of=evaluation)
                 n_rhs += trial.flow.n_rhs_evals
-                if trial.relative_residual < config.tol and \
-                        abs(float(_scaled_residual(trial, scaling)[-1])) < config.tol:
+                if trial.relative_residual < tol and \
+                        abs(float(_scaled_residual(trial, scaling)[-1])) < tol:
                     history.append(trial.relative_residual)
                     return CorrectionResult(True, trial, iteration + 1, tuple(history), n_rhs,
                                             "converged (Jacobian of the last iterate kept)")
@@ -202,7 +216,7 @@ def correct(
         n_rhs += evaluation.flow.n_rhs_evals
     return CorrectionResult(False, evaluation, config.max_iterations, tuple(history), n_rhs,
                             f"no convergence in {config.max_iterations} iterations "
-                            f"(residual {history[-1]:.3g} > tol {config.tol:g})")
+                            f"(residual {history[-1]:.3g} > tol {tol:g})")
 
 
 def correct_at_period(

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from .base import AbstractIntegrator, IntegrationError, Propagation
+from .base import AbstractIntegrator, IntegrationError, Propagation, supported_newton_tol
 from .fixed_dopri8 import FixedStepDopri8Integrator
 from .modal_splitting import ModalSplittingIntegrator
 from .torchdiffeq_solver import TorchdiffeqIntegrator
@@ -51,4 +51,5 @@ __all__ = [
     "TorchdiffeqIntegrator",
     "make_integrator",
     "register_integrator",
+    "supported_newton_tol",
 ]

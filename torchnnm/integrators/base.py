@@ -79,6 +79,18 @@ class AbstractIntegrator(abc.ABC):
         """Integrate over ``[0, period]`` [s]; see the module docstring for the contract."""
 
 
+NEWTON_TOL_PER_RTOL = 100.0
+"""An integration error of ``rtol`` per step floors the periodicity residual at about this many times
+``rtol`` (measured: torchdiffeq dopri8 at rtol 1e-10 stalls near 2.5e-9 on the 2-DOF's mode 2)."""
+
+
+def supported_newton_tol(integrator: AbstractIntegrator) -> float:
+    """Smallest Newton tolerance the integrator's accuracy supports: ``NEWTON_TOL_PER_RTOL * rtol``,
+    or 0 for an integrator without an ``rtol`` (fixed step counts, whose map is smooth)."""
+    rtol = getattr(integrator, "rtol", None)
+    return 0.0 if rtol is None else NEWTON_TOL_PER_RTOL * float(rtol)
+
+
 def check_fractions(fractions: Sequence[float]) -> list[float]:
     """Validate output fractions: ascending, within ``(0, 1]``, ending at ``1``."""
     values = [float(f) for f in fractions]

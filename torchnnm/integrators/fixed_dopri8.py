@@ -22,7 +22,7 @@ inside Newton). ``N`` is taken from a geometric grid (ratio ``2^(1/4)``) as the 
 ``rtol``": a call starts at the previous call's ``N``, integrates, and moves to the predicted
 grid value and integrates again until the prediction stays put. So ``N`` depends only on the
 orbit (a resumed run chooses what the uninterrupted one chose), and a call with tangents also
-resolves the fast modes the tangents carry (their error counts too).
+resolves the fast modes the tangents carry (their error counts too, against ``tangent_rtol``).
 
 Other elements (not connection elements) use the model's ``vector_field`` and ``tangent_field``
 at the stored stage states: slower, same contract.
@@ -209,23 +209,31 @@ class FixedStepDopri8Integrator(AbstractIntegrator):
 
     Parameters
     ----------
-    rtol : bound on the embedded error estimate of every step, relative to the orbit's scale
-        (``state_scale``; each tangent row relative to its own size)
+    rtol : bound on the embedded error estimate of every step of the orbit, relative to its scale
+        (``state_scale``)
+    tangent_rtol : the same bound for the tangent rows, each relative to its own size. The tangents
+        only feed Newton's Jacobian and the Floquet multipliers, which need far less accuracy than
+        the orbit's period; they carry the fast modes, which would otherwise set the step count
     min_steps : fewest steps per period
     max_steps : most steps per period; more raises :class:`IntegrationError`
+    steps : a fixed step count per period instead of the error-chosen one (no error control)
     """
 
     name = "fixed_dopri8"
     rtol: float = 1e-11
+    tangent_rtol: float = 1e-9
     min_steps: int = 16
     max_steps: int = 200_000
+    steps: int | None = None
     _memory: _StepMemory = field(default_factory=_StepMemory, init=False, compare=False, repr=False)
 
     def __post_init__(self) -> None:
-        if not self.rtol > 0:
-            raise ValueError(f"rtol must be positive, got {self.rtol}")
+        if not (self.rtol > 0 and self.tangent_rtol > 0):
+            raise ValueError(f"rtol and tangent_rtol must be positive, got {self.rtol}, {self.tangent_rtol}")
         if not 1 <= self.min_steps <= self.max_steps:
             raise ValueError(f"need 1 <= min_steps <= max_steps, got {self.min_steps}, {self.max_steps}")
+        if self.steps is not None and self.steps < 1:
+            raise ValueError(f"steps must be >= 1 or None, got {self.steps}")
 
     def propagate(
         self,
@@ -242,9 +250,14 @@ class FixedStepDopri8Integrator(AbstractIntegrator):
         rows = z0.reshape(-1, z0.shape[-1])
         scale = state_scale(model, z0, period)
         vector_field = _make_field(model)
+        if self.steps is not None:
+            with torch.no_grad():
+                run = _Run(vector_field, rows, period, self.steps, fractions, scale, tangents)
+            return Propagation(torch.stack([s.reshape(z0.shape) for s in run.outputs]), run.tangents,
+                               run.evaluations)
         remembered = self._memory.trajectory if tangents is None else self._memory.with_tangents
         index = remembered if remembered is not None else _grid_index_at_least(self.min_steps)
-        evaluations, tried, converged = 0, {}, False
+        evaluations, tried, converged, failure = 0, {}, False, None
         with torch.no_grad():
             for _ in range(_MAX_CHOICES):
                 steps = max(_grid_value(index), self.min_steps)
@@ -253,14 +266,14 @@ class FixedStepDopri8Integrator(AbstractIntegrator):
                                            f"would be needed for rtol={self.rtol:g}")
                 try:
                     run = _Run(vector_field, rows, period, steps, fractions, scale, tangents)
-                except IntegrationError:  # too coarse a step can blow up an orbit that exists
+                except IntegrationError as err:  # too coarse a step can blow up an orbit that exists
                     if index in tried or _grid_value(index + 4) > self.max_steps:
                         raise
-                    tried[index] = (None, math.inf)
+                    tried[index], failure = (None, math.inf), err
                     index += 4
                     continue
                 evaluations += run.evaluations
-                error = run.error_ratio(self.rtol)
+                error = run.error_ratio(self.rtol, self.tangent_rtol)
                 tried[index] = (run, error)
                 wanted = _grid_index_at_least(steps * (error / _TARGET) ** (1.0 / _ORDER))
                 if wanted == index:
@@ -271,6 +284,8 @@ class FixedStepDopri8Integrator(AbstractIntegrator):
                 index = wanted
         if not converged:
             acceptable = [i for i, (_, e) in tried.items() if e <= 1.0]
+            if not acceptable and failure is not None and all(run is None for run, _ in tried.values()):
+                raise IntegrationError(f"{failure} at every step count up to {_grid_value(max(tried))} per period")
             if not acceptable:
                 raise IntegrationError(f"fixed_dopri8: no step count up to {_grid_value(max(tried))} per period "
                                        f"reached rtol={self.rtol:g}")
@@ -378,9 +393,9 @@ class _Run:
         size = torch.maximum(size, self.tangents.abs().amax(dim=1, keepdim=True))  # rows that grew: relative
         self.tangent_error = (worst.view(shape) / size).pow(2).mean(-1).sqrt().max()
 
-    def error_ratio(self, rtol: float) -> float:
-        """Largest per-step embedded error estimate over ``rtol`` (trajectory and tangent rows)."""
-        return float(torch.maximum(self.trajectory_error, self.tangent_error)) / rtol
+    def error_ratio(self, rtol: float, tangent_rtol: float) -> float:
+        """Largest per-step embedded error estimate over its tolerance, trajectory or tangent rows."""
+        return max(float(self.trajectory_error) / rtol, float(self.tangent_error) / tangent_rtol)
 
 
 def _check_bounds(y: torch.Tensor, bound: torch.Tensor) -> None:
