@@ -21,7 +21,7 @@ from torchnnm.continuation import (
 from torchnnm.events import DetectionConfig
 from torchnnm.examples import example_path
 from torchnnm.flow import Flow
-from torchnnm.integrators import TorchdiffeqIntegrator
+from torchnnm.integrators import FixedStepDopri8Integrator, TorchdiffeqIntegrator
 from torchnnm.io import load_model
 from torchnnm.newton import NewtonConfig
 from torchnnm.shooting import ShootingProblem, VelocityPhase
@@ -339,3 +339,18 @@ def test_backbone_is_invariant_mode1(twodof_backbones, tmp_path, variant):
 def test_backbone_is_invariant_up_to_energy_100(twodof_backbones, tmp_path, variant):
     for mode in (1, 2):
         _check_invariance(twodof_backbones, tmp_path, variant, mode, 100.0)
+
+
+def test_branch_ends_on_energy_max_with_the_duffing_orbit_there(duffing_model):
+    """The last point is the orbit at exactly ``energy_max`` (corrected with the energy condition),
+    not the first step beyond it: its period is the elliptic-integral period at that energy."""
+    config = ContinuationConfig(step=StepSizeConfig(ds=0.25, ds_max=0.25), stop=StopConfig(energy_max=1.0),
+                                detection=NO_EVENTS)
+    z0 = torch.tensor([0.3, 0.0], dtype=F64)
+    points, reason = continue_branch(duffing_model, 1, config, FixedStepDopri8Integrator(), z0=z0,
+                                     period=duffing_period(0.3))
+    assert reason == "energy_max=1 reached"
+    last = points[-1]
+    assert last.energy == pytest.approx(1.0, rel=1e-8) and points[-2].energy < 1.0
+    amplitude = math.sqrt(math.sqrt(1.0 + 4.0) - 1.0)  # a^2 / 2 + a^4 / 4 = 1
+    assert abs(last.period - duffing_period(amplitude)) / duffing_period(amplitude) < 1e-9

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from .continuation import BranchPoint, ContinuationState, StepSizeConfig
+from .continuation.controller import branch_curvature
 from .continuation.step_size import next_step_size
 from .newton import UnknownScaling
 
@@ -367,4 +368,8 @@ def resume_state(branch: Branch, step: StepSizeConfig, *, monodromy: torch.Tenso
     ds = step.ds if point.index == 0 else next_step_size(point.step_size, point.newton_iters, step)
     size = branch.z0.shape[1]
     scaling = torch.as_tensor(branch.scaling, dtype=torch.float64)
-    return ContinuationState(point, ds, UnknownScaling(scaling[:size], float(scaling[size])))
+    curvature = None
+    if point.index > 0:  # the controller's, from the last step's end tangents and arclength
+        before = torch.as_tensor(branch.tangent[-2], dtype=torch.float64)
+        curvature = branch_curvature(before, point.tangent, float(branch.arclength[-1] - branch.arclength[-2]))
+    return ContinuationState(point, ds, UnknownScaling(scaling[:size], float(scaling[size])), curvature=curvature)

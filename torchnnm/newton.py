@@ -145,6 +145,17 @@ def _moore_penrose_solve(
     return vh[keep].T @ coefficients
 
 
+def _energy_row(problem: ShootingProblem, z0: torch.Tensor, scaling: UnknownScaling,
+                energy: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Row ``(2n + 1,)`` and value of the energy condition ``E(z0) / energy - 1`` in scaled unknowns."""
+    state = z0.detach().requires_grad_(True)
+    with torch.enable_grad():
+        value = problem.model.energy(state)
+        (gradient,) = torch.autograd.grad(value, state)
+    row = torch.cat([gradient * scaling.state, gradient.new_zeros(1)]) / energy
+    return row, (value.detach() / energy - 1.0)
+
+
 def correct(
     problem: ShootingProblem,
     z0: torch.Tensor,
@@ -153,6 +164,7 @@ def correct(
     scaling: UnknownScaling,
     config: NewtonConfig,
     tangent: torch.Tensor | None = None,
+    energy: float | None = None,
 ) -> CorrectionResult:
     """Correct the guess ``(z0, period)`` onto a periodic orbit.
 
@@ -161,7 +173,12 @@ def correct(
     z0 : (2n,) initial-state guess [m, m/s];  period : period guess [s]
     scaling : unknown scaling used for the linear algebra
     tangent : (2n + 1,) unit predictor direction in scaled unknowns; adds the orthogonality row
+    energy : target energy [J]; adds the row ``E(z0) = energy`` (instead of ``tangent``), which
+        picks the orbit of the family at that energy; converged also needs ``|E / energy - 1| < tol``
     """
+    if energy is not None and (tangent is not None or not energy > 0):
+        raise ValueError(f"energy must be positive and excludes tangent, got energy={energy}, tangent given: "
+                         f"{tangent is not None}")
     history: list[float] = []
     n_rhs = 0
     tol = config.tolerance_for(problem.flow.integrator)
@@ -174,7 +191,9 @@ def correct(
         residual = evaluation.relative_residual
         history.append(residual)
         phase_ok = abs(float(_scaled_residual(evaluation, scaling)[-1])) < tol
-        if residual < tol and phase_ok:
+        energy_row = None if energy is None else _energy_row(problem, evaluation.z0, scaling, energy)
+        energy_ok = energy_row is None or abs(float(energy_row[1])) < tol
+        if residual < tol and phase_ok and energy_ok:
             return CorrectionResult(True, evaluation, iteration, tuple(history), n_rhs, "converged")
         if not torch.isfinite(evaluation.residual).all():
             return CorrectionResult(False, evaluation, iteration, tuple(history), n_rhs,
@@ -194,7 +213,10 @@ def correct(
         if tangent is not None:
             matrix = torch.cat([matrix, tangent.unsqueeze(0)], dim=0)
             rhs = torch.cat([rhs, rhs.new_zeros(1)])
-        step = _moore_penrose_solve(matrix, rhs, drop_smallest=tangent is None)
+        if energy_row is not None:
+            matrix = torch.cat([matrix, energy_row[0].unsqueeze(0)], dim=0)
+            rhs = torch.cat([rhs, -energy_row[1].reshape(1)])
+        step = _moore_penrose_solve(matrix, rhs, drop_smallest=tangent is None and energy_row is None)
         y = scaling.to_scaled(evaluation.z0, evaluation.period) + step
         z0, period = scaling.from_scaled(y)
         if not period > 0:

@@ -79,12 +79,37 @@ class ContinuationState:
 
     at_branch_point : ``point`` is a branch point where a switched branch starts; its tangent is
         one of two null vectors and the energy slope there is zero, so no fold is reported from it
+    curvature : ``(2n + 1,)`` change of the scaled unit tangent per scaled arclength over the last
+        step (:func:`branch_curvature`), for the second-order predictor; ``None`` at a branch's
+        first point
     """
 
     point: BranchPoint
     ds: float
     scaling: UnknownScaling
     at_branch_point: bool = False
+    curvature: torch.Tensor | None = None
+
+
+def branch_curvature(tangent_before: torch.Tensor, tangent: torch.Tensor, arclength_step: float) -> torch.Tensor:
+    """``(t1 - t0) / (s1 - s0)``: the curvature vector of the branch over one step, from the scaled
+    unit tangents at its ends and the scaled arclength between them."""
+    return (tangent - tangent_before) / arclength_step
+
+
+def predict(y: torch.Tensor, tangent: torch.Tensor, curvature: torch.Tensor | None, length: float) -> torch.Tensor:
+    """Second-order predictor ``y + h t + h^2 / 2 k`` in scaled unknowns (``k`` the curvature of
+    the last step): on a bending branch it lands an order closer than the tangent alone (measured
+    on S11+ above 1 J: 4 Newton iterations per point with the tangent). The curvature term is
+    left out when it would move the guess by more than half the tangent step (a sharp change of
+    direction, where the last step's curvature says nothing about the next)."""
+    guess = y + length * tangent
+    if curvature is None:
+        return guess
+    bend = 0.5 * length**2 * curvature
+    if float(bend.norm()) > 0.5 * length:
+        return guess
+    return guess + bend
 
 
 def harmonic_fractions(max_harmonic: int) -> tuple[float, ...]:
@@ -162,7 +187,7 @@ class Continuation:
         cos_half_limit = math.cos(math.radians(self.config.max_turn_deg / 2))
         while True:
             step_length = ds * float(y.norm())
-            z_guess, period_guess = scaling.from_scaled(y + step_length * point.tangent)
+            z_guess, period_guess = scaling.from_scaled(predict(y, point.tangent, state.curvature, step_length))
             result = correct(problem, z_guess, period_guess, scaling=scaling,
                              config=self.config.newton, tangent=point.tangent)
             spent += result.n_rhs_evals
@@ -180,6 +205,8 @@ class Continuation:
                     arclength = point.arclength + float((y_new - y).norm())
                     new_point = self._point(result, point.index + 1, tangent, ds, arclength,
                                             spent, rejected, scaling)
+                    if point.energy < self.config.stop.energy_max < new_point.energy:
+                        new_point = self._end_at_energy_max(problem, point, new_point, scaling) or new_point
                     if new_point.floquet is not None:
                         events, located_cost = self._events(point, new_point, problem, scaling,
                                                             step_length, folds=not state.at_branch_point)
@@ -188,7 +215,9 @@ class Continuation:
                     yield new_point
                     self.problem = problem
                     ds_next = next_step_size(ds, result.iterations, self.config.step)
-                    return ContinuationState(new_point, ds_next, scaling)
+                    curvature = branch_curvature(point.tangent, new_point.tangent,
+                                                 new_point.arclength - point.arclength)
+                    return ContinuationState(new_point, ds_next, scaling, curvature=curvature)
                 message = (f"tangent turned by {math.degrees(math.acos(max(-1.0, turn))):.1f} deg and the "
                            f"chord is {math.degrees(math.acos(max(-1.0, min(1.0, chord)))):.1f} deg off a "
                            f"tangent (limits max_turn_deg={self.config.max_turn_deg:g} and half of it): "
@@ -201,6 +230,25 @@ class Continuation:
                                     f"after point {point.index}: {message}")
                 return None
             ds = retry
+
+    def _end_at_energy_max(self, problem: ShootingProblem, point: BranchPoint, beyond: BranchPoint,
+                           scaling: UnknownScaling) -> BranchPoint | None:
+        """The orbit at exactly ``energy_max`` between ``point`` and the step's point ``beyond`` it:
+        corrected with the energy condition from the guess interpolated in energy between the two;
+        ``None`` when that does not converge (the run then ends on ``beyond``, and says so)."""
+        target = self.config.stop.energy_max
+        share = (target - point.energy) / (beyond.energy - point.energy)
+        y = scaling.to_scaled(point.z0, point.period)
+        z_guess, period_guess = scaling.from_scaled(y + share * (scaling.to_scaled(beyond.z0, beyond.period) - y))
+        result = correct(problem, z_guess, period_guess, scaling=scaling, config=self.config.newton, energy=target)
+        if not result.converged:
+            logger.info("no orbit corrected at energy_max=%g: %s", target, result.message)
+            return None
+        tangent = self._tangent(result.evaluation, scaling, previous=point.tangent)
+        y_end = scaling.to_scaled(result.evaluation.z0, result.evaluation.period)
+        return self._point(result, beyond.index, tangent, beyond.step_size,
+                           point.arclength + float((y_end - y).norm()),
+                           beyond.n_rhs_evals + result.n_rhs_evals, beyond.rejected_steps, scaling)
 
     def switch_state(self, event: Event, *, direction: int = 1) -> ContinuationState | None:
         """Start of the branch that bifurcates at the located branch point ``event``.
@@ -456,8 +504,10 @@ class Continuation:
 
     def _stop_reason(self, point: BranchPoint) -> str | None:
         stop = self.config.stop
-        if point.energy >= stop.energy_max:
-            return f"energy_max={stop.energy_max:g} reached (energy {point.energy:.6g})"
+        if point.energy >= stop.energy_max * (1.0 - ENERGY_MAX_TOL):
+            if point.energy <= stop.energy_max * (1.0 + ENERGY_MAX_TOL):
+                return f"energy_max={stop.energy_max:g} reached"
+            return f"energy_max={stop.energy_max:g} reached (energy {point.energy:.6g}: the orbit at energy_max did not converge)"
         if point.energy < stop.energy_min:
             return f"energy fell below energy_min={stop.energy_min:g}"
         if not stop.freq_min_hz <= point.freq_hz <= stop.freq_max_hz:
@@ -466,6 +516,10 @@ class Continuation:
             return f"max_points={stop.max_points} reached"
         return None
 
+
+ENERGY_MAX_TOL = 1e-6
+"""Relative distance from ``energy_max`` within which a point ends the branch there (the orbit
+corrected at ``energy_max`` has it to the Newton tolerance)."""
 
 START_MAC = 0.5
 """Smallest mass-weighted MAC between the start guess's displacement and the first converged orbit's:
