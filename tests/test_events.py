@@ -118,7 +118,8 @@ def test_branch_point_of_linearly_coupled_duffing_pair_against_hill_equation():
 def test_frequency_fold_located_against_energy_integral(tmp_path):
     k3, k5 = 1.0, -0.1
     model = StructuralModel([[1.0]], [[1.0]], [QuinticSpring(1, [0], k3, k5)])
-    points, events = _run(model, 1, energy_max=8.0, max_points=80, freq_min=0.05, energy_start=0.5)
+    # the fold is at 8.52 J (below: the closed form); the branch used to reach it only by overshooting 8 J
+    points, events = _run(model, 1, energy_max=12.0, max_points=80, freq_min=0.05, energy_start=0.5)
     folds = [e for e in events if e.type == "fold"]
     assert len(folds) == 1 and folds[0].detail == "frequency fold" and folds[0].status == "located"
 
