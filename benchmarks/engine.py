@@ -1,10 +1,22 @@
-"""Cost of the NNM engine: backbone points, Newton iterations, batched vs finite-difference monodromy.
+"""Cost of the NNM engine: against the peer solvers, per evaluation, per backbone point, per monodromy.
 
-    python benchmarks/engine.py [--models twodof chain100 chain100-splitting] [--repeats 3]
+    python benchmarks/engine.py [--models peers per-evaluation uniform20 twodof twodof-fixed chain100
+                                 chain100-fixed chain100-splitting] [--repeats 3]
+                                [--peer-python PYTHON] [--peer-repeats 3] [--peer-problems twodof chain1 chain2]
                                 [--twodof-points 12] [--chain-points 4] [--splitting-points 12]
 
-Three rows, each the mode-1 backbone with bifurcation detection off (its localisation is measured
-by ``benchmarks/detection.py``), Newton tol 1e-6 and the default steps:
+- ``peers``: torchnnm's default command line (with and without detection) against scipy, bice
+  and AUTO-07p (``../shared/peers``; ``--peer-python`` is a Python with bice, bifpy and scipy) on
+  the peers' three problems, whole processes, medians of alternating runs, frequency errors
+  against ``tests/reference.py``; prints the ratio to the fastest peer (:mod:`peer_runs`);
+- ``per-evaluation``: one batched vector-field plus tangent evaluation of ``fixed_dopri8`` (all in,
+  a whole period divided by its evaluations) against a plain NumPy function of the same system;
+- ``uniform20``: mode 1 of a uniform 20-DOF chain (nearly commensurate modes), hardening and
+  softening, with the default command line: where it ends and which internal resonances it names.
+
+The other rows are each the mode-1 backbone with bifurcation detection off (its localisation is
+measured by ``benchmarks/detection.py``), the default Newton tolerance and steps (``-fixed``: the
+same with the default ``fixed_dopri8`` instead of torchdiffeq's adaptive dopri8):
 
 - ``twodof``: the seed's 2-DOF example, dopri8 at rtol = atol = 1e-10 (the defaults), started at
   ``--twodof-start-factor`` (default 1000) times the default start energy, where the nonlinear
@@ -58,7 +70,7 @@ from torchnnm.shooting import ShootingProblem, VelocityPhase
 
 
 ROOT = Path(__file__).resolve().parents[1]
-ROWS = ("peers", "per-evaluation", "twodof", "twodof-fixed", "chain100", "chain100-fixed", "chain100-splitting")
+ROWS = ("peers", "per-evaluation", "uniform20", "twodof", "twodof-fixed", "chain100", "chain100-fixed", "chain100-splitting")
 
 
 def chain_model(n: int = 100, *, seed: int = 0) -> StructuralModel:
@@ -175,6 +187,44 @@ def numpy_field_and_tangent(model: StructuralModel):
     return evaluate
 
 
+def uniform_chain_file(folder: Path, k3: float, n: int = 20) -> Path:
+    """A uniform fixed-fixed chain (unit masses and springs) with a cubic spring ``k3`` to ground at
+    DOF 5: its low modes are nearly commensurate (``w_k / w_1 = 1.994, 2.978, 3.944, ...``)."""
+    stiffness = 2.0 * np.eye(n) - np.eye(n, k=1) - np.eye(n, k=-1)
+    as_toml = lambda a: "[" + ", ".join("[" + ", ".join(f"{v:g}" for v in row) + "]" for row in a) + "]"
+    kind = "hardening" if k3 > 0 else "softening"
+    path = folder / f"uniform{n}_{kind}.toml"
+    path.write_text(f'[model]\nname = "uniform{n}_{kind}"\nmass = {as_toml(np.eye(n))}\n'
+                    f'stiffness = {as_toml(stiffness)}\n\n[[nonlinearity]]\ntype = "cubic_spring"\n'
+                    f'dofs = ["4"]\nk3 = {k3}\n')
+    return path
+
+
+def uniform_chains(work: Path, energy_max: float, max_points: int) -> None:
+    """Mode 1 of the uniform 20-DOF chain, hardening (k3 = 1) and softening (k3 = -0.1), with the
+    default command line: where the branch ends, why, and the internal resonances it names."""
+    import json
+    import subprocess
+
+    work.mkdir(parents=True, exist_ok=True)
+    for k3 in (1.0, -0.1):
+        path = uniform_chain_file(work, k3)
+        out = work / path.stem
+        command = [str(Path(sys.executable).with_name("torchnnm")), "backbone", str(path), "--mode", "1",
+                   "--energy-max", f"{energy_max:g}", "--max-points", str(max_points), "--out", str(out),
+                   "--overwrite", "--quiet"]
+        began = time.perf_counter()
+        finished = subprocess.run(command, capture_output=True, text=True)
+        seconds = time.perf_counter() - began
+        meta = json.loads((out / "run.json").read_text())
+        energy = np.loadtxt(out / "branch.csv", delimiter=",", skiprows=1, usecols=1, ndmin=1)
+        resonances = [line.strip() for line in finished.stdout.splitlines() if "internal resonance" in line]
+        print(f"[uniform20] {path.stem}: {len(energy)} points in {seconds:.1f} s, energy up to {energy.max():.4g} J, "
+              f"stopped: {meta['stop_reason']}; {len(resonances)} internal resonances named", flush=True)
+        for line in resonances:
+            print(f"    {line}")
+
+
 def per_evaluation(name: str, model: StructuralModel, energy_factor: float, repeats: int, *, mode: int = 1) -> dict:
     """Cost [us] of one batched vector-field plus tangent evaluation: torchnnm's, all in (a whole
     period with the monodromy at its chosen step count, divided by its evaluations, so the
@@ -231,6 +281,8 @@ def main() -> None:
         print("[peers] whole-process wall time, medians of alternating runs; error against tests/reference.py",
               flush=True)
         peer_runs.compare(args.peer_problems, args.peer_repeats, args.peers_dir, args.peer_python, args.work)
+    if "uniform20" in args.models:
+        uniform_chains(args.work.parent / "engine-uniform", 10.0, 80)
     if "per-evaluation" in args.models:
         per_evaluation("twodof", load_model(example_path("twodof")), 1e3, args.repeats)
         per_evaluation("chain10", peer_chain(), 1.0, args.repeats, mode=2)
