@@ -14,7 +14,7 @@ from torchnnm.continuation import Continuation, ContinuationConfig, StopConfig, 
 from torchnnm.elements import AbstractElement, ConnectionElement, CubicSpring
 from torchnnm.events import write_events_csv
 from torchnnm.flow import Flow
-from torchnnm.integrators import TorchdiffeqIntegrator
+from torchnnm.integrators import FixedStepDopri8Integrator, TorchdiffeqIntegrator
 from torchnnm.model import StructuralModel
 from torchnnm.shooting import ShootingProblem, VelocityPhase
 
@@ -148,3 +148,20 @@ def test_stability_change_at_an_energy_fold_is_reported_as_the_fold_only():
     assert [(e.type, e.detail) for e in merged] == [("fold", "energy fold (stability changes here)")]
     separate = _merge_fold_crossings([event("fold", "energy fold", 100.0), event("bp", "x", 40.97)], 1e-5)
     assert [e.type for e in separate] == ["fold", "bp"]
+
+
+def test_no_event_on_an_exactly_linear_branch():
+    """Mode 1 of a uniform chain with the cubic spring across its symmetry plane never stretches the
+    spring: the NNM is the linear mode at every energy, the frequency constant to round-off, and
+    detection must not turn that round-off into folds (16 'frequency folds' were reported)."""
+    n = 10
+    stiffness = 2.0 * np.eye(n) - np.eye(n, k=1) - np.eye(n, k=-1)
+    model = StructuralModel(np.eye(n), stiffness, [CubicSpring(n, [4, 5], -0.05)])
+    guess = linear_mode_start(model, 1, energy=1e-4)
+    problem = ShootingProblem(Flow(model, FixedStepDopri8Integrator()), VelocityPhase(guess.phase_dof, n))
+    continuation = Continuation(problem, guess.z0, guess.period, ContinuationConfig(stop=StopConfig(energy_max=100.0)))
+    points = list(continuation)
+    assert continuation.stop_reason == "energy_max=100 reached"
+    linear_hz = float(np.sqrt(np.linalg.eigvalsh(stiffness)[0])) / (2 * np.pi)
+    assert max(abs(p.freq_hz / linear_hz - 1.0) for p in points) < 1e-12
+    assert [e for p in points for e in p.events] == []

@@ -151,9 +151,16 @@ def _resonance_sine(kind: str, probe: Probe) -> float:
     return float(probe.resonance[0][int(kind.split()[1])])
 
 
+FLAT_PERIOD_SLOPE = 1e-8
+"""Period component of the scaled unit tangent below which a branch is flat in frequency: a sign
+change of round-off there (an exactly linear branch: 1e-17) is no frequency fold."""
+
+
 def detect(a: Probe, b: Probe) -> list[str]:
     """Kinds of change between consecutive points: 'energy fold', 'frequency fold', 'bp', 'pd', 'ns'."""
     kinds = [k for k in ("energy fold", "frequency fold") if _test_value(k, a) * _test_value(k, b) < 0]
+    if max(abs(a.period_slope), abs(b.period_slope)) < FLAT_PERIOD_SLOPE:
+        kinds = [k for k in kinds if k != "frequency fold"]
     if a.floquet is not None and b.floquet is not None and a.floquet.reliable and b.floquet.reliable:
         kinds += [k for k in ("bp", "pd", "ns") if _test_value(k, a) != _test_value(k, b)]
     return kinds
