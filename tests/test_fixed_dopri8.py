@@ -26,6 +26,7 @@ from torchnnm.elements.base import AbstractElement
 from torchnnm.examples import example_path
 from torchnnm.flow import Flow
 from torchnnm.integrators import FixedStepDopri8Integrator, IntegrationError, TorchdiffeqIntegrator
+from torchnnm.integrators import fixed_dopri8 as fd
 from torchnnm.io import load_model
 from torchnnm.model import StructuralModel
 
@@ -142,3 +143,19 @@ def test_bad_options_are_refused_with_their_names():
         FixedStepDopri8Integrator(rtol=0.0)
     with pytest.raises(ValueError, match="min_steps"):
         FixedStepDopri8Integrator(min_steps=100, max_steps=10)
+
+
+def test_a_larger_model_uses_the_operator_blocks_and_matches_torchdiffeq():
+    """40 DOFs: too many stage Jacobians to form, and the block tangent path."""
+    n = 40
+    stiffness = torch.tensor(2.0 * np.eye(n) - np.eye(n, k=1) - np.eye(n, k=-1))
+    mass = torch.tensor(np.diag(np.random.default_rng(1).uniform(0.5, 1.5, n)))
+    model = StructuralModel(mass, stiffness, [CubicSpring(n, [3], 2.0), CubicSpring(n, [17, 18], -0.5)])
+    start = linear_mode_start(model, 1, energy=100.0 * linear_mode_start(model, 1).energy)
+    integrator = FixedStepDopri8Integrator()
+    result = Flow(model, integrator).evaluate(start.z0, start.period)
+    steps = fd._grid_value(integrator._memory.with_tangents)
+    assert steps * fd._STAGES * (2 * n) ** 2 > fd._JACOBIAN_ELEMENTS and n >= fd._BLOCK_DOFS
+    adaptive = Flow(model, TorchdiffeqIntegrator(rtol=1e-12, atol=1e-12)).evaluate(start.z0, start.period)
+    assert float((result.z_end - adaptive.z_end).abs().max() / start.z0.abs().max()) < 1e-9
+    assert float((result.monodromy - adaptive.monodromy).abs().max() / adaptive.monodromy.abs().max()) < 1e-6

@@ -49,6 +49,9 @@ _TARGET = 0.5
 _ESCAPE_CHECK_EVERY = 16
 """Steps between checks that the state stays within ``ESCAPE_FACTOR`` x the orbit's scale."""
 _MAX_CHOICES = 6
+_BLOCK_DOFS = 16
+"""From this many DOFs on, tangent rates use the operator's blocks ``[[0, I], [-M^-1 K, 0]]`` instead
+of one dense product (fewer operations matter less than fewer multiply-adds there)."""
 _JACOBIAN_ELEMENTS = 4_000_000
 """Largest ``stages x (2n)^2`` for which the tangent pass forms every stage's Jacobian (32 MB)."""
 
@@ -93,6 +96,9 @@ class _LowRankField:
         zero = torch.zeros(n, n, dtype=dtype)
         operator = torch.cat([torch.cat([zero, eye], 1), torch.cat([-model.minv_stiffness, zero], 1)], 0)
         self.linear_t = operator.T.contiguous()
+        self.n = n
+        self.blocks = n >= _BLOCK_DOFS
+        self.stiffness_t = (-model.minv_stiffness).T.contiguous()  # the block of the operator that is not 0 or I
         elements = list(model.elements)
         self.m = len(elements)
         self.rate_dependent = False
@@ -103,6 +109,7 @@ class _LowRankField:
         self.displacement = torch.cat([basis, pad], 0)  # (2n, m): Y @ it = deformations
         self.velocity = torch.cat([pad, basis], 0)
         self.spread = torch.cat([pad, model.mass_inverse @ basis], 0).T.neg().contiguous()  # (m, 2n)
+        self.spread_velocity = self.spread[:, n:].contiguous()  # (m, n): the spread's nonzero half
         groups: dict[type, list[int]] = {}
         for index, element in enumerate(elements):
             groups.setdefault(type(element), []).append(index)
@@ -177,7 +184,13 @@ class _LowRankField:
         weighted = (t @ self.displacement) * operators.stiffness[stage]
         if operators.damping is not None:
             weighted = weighted + (t @ self.velocity) * operators.damping[stage]
-        torch.addmm(t @ self.linear_t, weighted, self.spread, out=out)
+        if not self.blocks:
+            torch.addmm(t @ self.linear_t, weighted, self.spread, out=out)
+            return
+        # [x, v] -> [v, -M^-1 K x + spread]: a quarter of the dense operator's multiply-adds
+        n = self.n
+        out[:, :n] = t[:, n:]
+        out[:, n:] = torch.addmm(t[:, :n] @ self.stiffness_t, weighted, self.spread_velocity)
 
 
 class _GeneralField:
