@@ -261,18 +261,52 @@ def test_chain_default_settings_match_reference_up_to_energy_10(chain_file, mode
           f"{points[-1].energy:.3g}, max relative frequency error vs reference {worst:.2e}")
 
 
-@pytest.mark.slow
-def test_softening_chain_continues_past_the_old_crash_energies_and_matches_reference(tmp_path):
-    """Issue 15's 10-DOF fixed-fixed chain, softening cubic (k3 = -0.5) between DOFs 5 and 6, mode 2:
-    torchdiffeq used to fail with 'underflow in dt' at 9.68 J (11.98 J with a smaller ds_max); an
-    integration failure is now a rejected step, so the branch goes on, to the reference's accuracy."""
+def _softening_chain(tmp_path):
+    """Issue 15's 10-DOF fixed-fixed chain (the peers' ``chain``): unit masses and springs, a
+    softening cubic spring k3 = -0.05 between DOFs 5 and 6."""
     mass, stiffness = chain_matrices(10)
-    path = write_model(tmp_path, model_toml(mass, stiffness, [(["4", "5"], -0.5)], name="softening_chain"))
-    points, reason = continue_branch(load_model(path), 2, ContinuationConfig(stop=StopConfig(energy_max=12.0)))
-    assert "energy_max" in reason, reason
-    worst = _assert_matches_reference(path, points, every=5)
+    return write_model(tmp_path, model_toml(mass, stiffness, [(["4", "5"], -0.05)], name="softening_chain"))
+
+
+def test_softening_chain_continues_past_the_old_crash_energies_and_matches_reference(tmp_path):
+    """Mode 2 to 13 J with the default integrator: torchdiffeq used to fail with 'underflow in dt'
+    at 9.68 J (11.98 J with a smaller ds_max) and take the run down."""
+    path = _softening_chain(tmp_path)
+    points, reason = continue_branch(load_model(path), 2, ContinuationConfig(stop=StopConfig(energy_max=13.0)),
+                                     FixedStepDopri8Integrator())
+    assert reason == "energy_max=13 reached", reason
+    worst = _assert_matches_reference(path, points, every=3)
     print(f"\nsoftening chain mode 2: {len(points)} points to {points[-1].energy:.4g} J, "
           f"max relative frequency error vs reference {worst:.2e}")
+
+
+@pytest.mark.slow
+def test_softening_chain_with_torchdiffeq_continues_past_the_old_crash_energies(tmp_path):
+    """The same with torchdiffeq's adaptive dopri8, whose step underflow is now a rejected step."""
+    path = _softening_chain(tmp_path)
+    points, reason = continue_branch(load_model(path), 2, ContinuationConfig(stop=StopConfig(energy_max=13.0)))
+    assert reason == "energy_max=13 reached", reason
+    _assert_matches_reference(path, points, every=5)
+
+
+@pytest.mark.slow
+def test_uniform_chain_hardening_mode_1_reaches_its_target_through_named_resonances(tmp_path):
+    """Issue 15's uniform chain (nearly commensurate modes, w_k / w_1 = 1.994, 2.978, ...): 20 unit
+    masses and springs, a hardening cubic spring to ground at DOF 5. Mode 1 reaches 10 J; the
+    resonances it passes are named as internal resonances with their mode; the branch is the
+    reference's NNM."""
+    mass, stiffness = chain_matrices(20)
+    path = write_model(tmp_path, model_toml(mass, stiffness, [(["4"], 1.0)], name="uniform20"))
+    model = load_model(path)
+    start = linear_mode_start(model, 1)
+    problem = ShootingProblem(Flow(model, FixedStepDopri8Integrator()), VelocityPhase(start.phase_dof, model.n_dofs))
+    continuation = Continuation(problem, start.z0, start.period,
+                                ContinuationConfig(stop=StopConfig(energy_max=10.0, max_points=200)))
+    points = list(continuation)
+    assert continuation.stop_reason == "energy_max=10 reached", continuation.stop_reason
+    named = [e for p in points for e in p.events if "internal resonance" in e.detail]
+    assert named and all(e.mode is not None and e.mode > 1 for e in named)
+    _assert_matches_reference(path, points, every=8)
 
 
 # ---------------------------------------------------------------------------------------------
