@@ -49,6 +49,7 @@ _TARGET = 0.5
 _ESCAPE_CHECK_EVERY = 16
 """Steps between checks that the state stays within ``ESCAPE_FACTOR`` x the orbit's scale."""
 _MAX_CHOICES = 6
+"""Integrations one call may spend finding its step count (one when the count stays put)."""
 _BLOCK_DOFS = 16
 """From this many DOFs on, tangent rates use the operator's blocks ``[[0, I], [-M^-1 K, 0]]`` instead
 of one dense product (fewer operations matter less than fewer multiply-adds there)."""
@@ -57,10 +58,12 @@ _JACOBIAN_ELEMENTS = 4_000_000
 
 
 def _grid_value(index: int) -> int:
+    """Steps per period at grid position ``index``: ``ceil(8 * 2^(index / 4))``."""
     return math.ceil(_GRID_BASE * _GRID_RATIO ** index)
 
 
 def _grid_index_at_least(steps: float) -> int:
+    """The first grid position with at least ``steps`` steps."""
     index = max(0, math.floor(math.log(max(steps, 1.0) / _GRID_BASE, _GRID_RATIO)))
     while _grid_value(index) < steps:
         index += 1
