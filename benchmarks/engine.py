@@ -191,11 +191,12 @@ def uniform_chain_file(folder: Path, k3: float, n: int = 20) -> Path:
     """A uniform fixed-fixed chain (unit masses and springs) with a cubic spring ``k3`` to ground at
     DOF 5: its low modes are nearly commensurate (``w_k / w_1 = 1.994, 2.978, 3.944, ...``)."""
     stiffness = 2.0 * np.eye(n) - np.eye(n, k=1) - np.eye(n, k=-1)
-    as_toml = lambda a: "[" + ", ".join("[" + ", ".join(f"{v:g}" for v in row) + "]" for row in a) + "]"
+    from peer_runs import matrix_toml
+
     kind = "hardening" if k3 > 0 else "softening"
     path = folder / f"uniform{n}_{kind}.toml"
-    path.write_text(f'[model]\nname = "uniform{n}_{kind}"\nmass = {as_toml(np.eye(n))}\n'
-                    f'stiffness = {as_toml(stiffness)}\n\n[[nonlinearity]]\ntype = "cubic_spring"\n'
+    path.write_text(f'[model]\nname = "uniform{n}_{kind}"\nmass = {matrix_toml(np.eye(n))}\n'
+                    f'stiffness = {matrix_toml(stiffness)}\n\n[[nonlinearity]]\ntype = "cubic_spring"\n'
                     f'dofs = ["4"]\nk3 = {k3}\n')
     return path
 

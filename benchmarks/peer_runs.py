@@ -76,13 +76,17 @@ class Tool:
     command: list[str]
 
 
+def matrix_toml(matrix: np.ndarray) -> str:
+    """A dense matrix as an inline TOML array of rows (exact for the small integers used here)."""
+    return "[" + ", ".join("[" + ", ".join(f"{v:g}" for v in row) + "]" for row in matrix) + "]"
+
+
 def chain_model_file(folder: Path) -> Path:
     """Write the peers' 10-DOF chain (``models.chain``) as a torchnnm model file."""
     n = 10
     stiffness = 2.0 * np.eye(n) - np.eye(n, k=1) - np.eye(n, k=-1)
-    as_toml = lambda a: "[" + ", ".join("[" + ", ".join(f"{v:g}" for v in row) + "]" for row in a) + "]"
     path = folder / "chain.toml"
-    path.write_text(CHAIN_TOML.format(mass=as_toml(np.eye(n)), stiffness=as_toml(stiffness)))
+    path.write_text(CHAIN_TOML.format(mass=matrix_toml(np.eye(n)), stiffness=matrix_toml(stiffness)))
     return path
 
 
