@@ -507,7 +507,7 @@ class Continuation:
         if point.energy >= stop.energy_max * (1.0 - ENERGY_MAX_TOL):
             if point.energy <= stop.energy_max * (1.0 + ENERGY_MAX_TOL):
                 return f"energy_max={stop.energy_max:g} reached"
-            return f"energy_max={stop.energy_max:g} reached (energy {point.energy:.6g}: the orbit at energy_max did not converge)"
+            return f"energy_max={stop.energy_max:g} passed (energy {point.energy:.6g})"
         if point.energy < stop.energy_min:
             return f"energy fell below energy_min={stop.energy_min:g}"
         if not stop.freq_min_hz <= point.freq_hz <= stop.freq_max_hz:
