@@ -91,10 +91,13 @@ def chain_model(n: int = 100, *, seed: int = 0) -> StructuralModel:
 
 
 def peer_chain() -> StructuralModel:
-    """The peers' 10-DOF chain: unit masses and springs, softening k3 = -0.05 between DOFs 5 and 6."""
-    n = 10
-    stiffness = 2.0 * np.eye(n) - np.eye(n, k=1) - np.eye(n, k=-1)
-    return StructuralModel(np.eye(n), stiffness, [CubicSpring(n, [4, 5], -0.05)], name="chain10")
+    """The peers' 10-DOF chain (:func:`peer_runs.chain_model_file`), loaded from its model file."""
+    import tempfile
+
+    from peer_runs import chain_model_file
+
+    with tempfile.TemporaryDirectory() as folder:
+        return load_model(chain_model_file(Path(folder)))
 
 
 def backbone(model: StructuralModel, points: int, start_factor: float,

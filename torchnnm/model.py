@@ -218,6 +218,14 @@ class StructuralModel(torch.nn.Module):
             total = total + element.potential(x)
         return total
 
+    def energy_gradient(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Total energy [J] at one state ``z`` ``(2n,)`` and its gradient ``dE/dz`` ``(2n,)``, by autograd."""
+        state = z.detach().requires_grad_(True)
+        with torch.enable_grad():
+            energy = self.energy(state)
+            (gradient,) = torch.autograd.grad(energy, state)
+        return energy.detach(), gradient
+
     def linear_modes(self) -> LinearModes:
         """Undamped linear modes of ``(K, M)``, ascending, mass-normalised."""
         eigenvalues, shapes = scipy.linalg.eigh(self.stiffness.numpy(), self.mass.numpy())

@@ -148,12 +148,9 @@ def _moore_penrose_solve(
 def _energy_row(problem: ShootingProblem, z0: torch.Tensor, scaling: UnknownScaling,
                 energy: float) -> tuple[torch.Tensor, torch.Tensor]:
     """Row ``(2n + 1,)`` and value of the energy condition ``E(z0) / energy - 1`` in scaled unknowns."""
-    state = z0.detach().requires_grad_(True)
-    with torch.enable_grad():
-        value = problem.model.energy(state)
-        (gradient,) = torch.autograd.grad(value, state)
+    value, gradient = problem.model.energy_gradient(z0)
     row = torch.cat([gradient * scaling.state, gradient.new_zeros(1)]) / energy
-    return row, (value.detach() / energy - 1.0)
+    return row, value / energy - 1.0
 
 
 def correct(

@@ -352,9 +352,7 @@ class Continuation:
 
     def _energy_slope(self, z0: torch.Tensor, tangent: torch.Tensor, scaling: UnknownScaling) -> float:
         """``dE/ds`` along the scaled tangent (sign gives the direction of growing energy)."""
-        z0 = z0.detach().requires_grad_(True)
-        with torch.enable_grad():
-            (energy_gradient,) = torch.autograd.grad(self.problem.model.energy(z0), z0)
+        _, energy_gradient = self.problem.model.energy_gradient(z0)
         return float(energy_gradient @ (tangent[:-1] * scaling.state))
 
     @property

@@ -101,7 +101,7 @@ class _LowRankField:
         self.linear_t = operator.T.contiguous()
         self.n = n
         self.blocks = n >= _BLOCK_DOFS
-        self.stiffness_t = (-model.minv_stiffness).T.contiguous()  # the block of the operator that is not 0 or I
+        self.stiffness_t = self.linear_t[:n, n:].contiguous()  # (-M^-1 K)': the block that is not 0 or I
         elements = list(model.elements)
         self.m = len(elements)
         self.rate_dependent = False
