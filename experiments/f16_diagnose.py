@@ -139,8 +139,8 @@ def linear_model(folder: Path | None, manifest: Path, path: Path) -> dict:
     gap_level_1 = gap(Simulator(model, runs, SIMULATION, fallback=False)(), runs, SIMULATION)
     lines = ["# Linear 4-mode model of the F-16 at the interface sensors and one modal pseudo-DOF (100:3),",
              "# identified on level 1 (4.8 N sweep): experiments/f16_diagnose.py"]
-    lines += _table("[model]", {"name": "f16-linear", "mass": model.mass.numpy().tolist(),
-                                "stiffness": model.stiffness.numpy().tolist(), "dofs": DOFS})
+    lines += _table("[model]", {"name": "f16-linear", "mass": model.mass.detach().numpy().tolist(),
+                                "stiffness": model.stiffness.detach().numpy().tolist(), "dofs": DOFS})
     lines += [""] + _table("[damping]", {"modal": zeta[order].tolist()})
     path.write_text("\n".join(lines) + "\n")
     return {"frequency_hz": freq[order].tolist(), "damping_ratio": zeta[order].tolist(),

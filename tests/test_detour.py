@@ -47,7 +47,7 @@ def locking(tmp_path_factory):
 
 
 def _modal(model, z0) -> np.ndarray:
-    return model.linear_modes().shapes.T @ model.mass.numpy() @ z0[:2].numpy()
+    return model.linear_modes().shapes.T @ model.mass.detach().numpy() @ z0[:2].numpy()
 
 
 def test_the_continuation_locks_onto_the_tongue(locking):
@@ -97,7 +97,7 @@ def test_the_detuned_model_moves_one_frequency_and_keeps_every_shape(locking):
     detuned = detuned_model(model, 2, 0.9)
     original, moved = model.linear_modes(), detuned.linear_modes()
     np.testing.assert_allclose(moved.freq_hz, [original.freq_hz[0], 0.9], rtol=1e-12)
-    np.testing.assert_allclose(np.abs(moved.shapes.T @ model.mass.numpy() @ original.shapes), np.eye(2), atol=1e-12)
+    np.testing.assert_allclose(np.abs(moved.shapes.T @ model.mass.detach().numpy() @ original.shapes), np.eye(2), atol=1e-12)
     assert list(detuned.elements) == list(model.elements)
 
 

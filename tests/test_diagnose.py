@@ -261,6 +261,6 @@ def test_calibrated_model_scales_connection_stiffness_and_mode_damping_exactly()
     calibrated = calibrated_model(model, [terms["1:1-2:1"], terms["3:1"]], [1.1, 0.9], [], [])
     expected = STIFFNESS + 0.1 * 1.0e4 * np.array([[1, -1, 0], [-1, 1, 0], [0, 0, 0]]) \
         - 0.1 * 5.0e3 * np.diag([0, 0, 1.0])
-    assert np.allclose(calibrated.stiffness.numpy(), expected, rtol=0, atol=1e-9)
+    assert np.allclose(calibrated.stiffness.detach().numpy(), expected, rtol=0, atol=1e-9)
     damped = calibrated_model(model, [], [], [0, 2], [1.5, 0.8])
     assert modal_damping_ratios(damped) / modal_damping_ratios(model) == pytest.approx([1.5, 1.0, 0.8], rel=1e-10)

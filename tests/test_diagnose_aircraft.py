@@ -36,7 +36,7 @@ def test_the_modal_models_keep_the_aircraft_modes_and_tank_springs(aircraft):
     case, _, _ = aircraft
     full = load_model(case.aircraft_path)
     assert full.n_dofs == 348 and len(full.elements) == 4
-    expected = np.sqrt(scipy.linalg.eigh(full.stiffness.numpy(), full.mass.numpy(), eigvals_only=True,
+    expected = np.sqrt(scipy.linalg.eigh(full.stiffness.detach().numpy(), full.mass.detach().numpy(), eigvals_only=True,
                                          subset_by_index=[0, CONFIG.n_modes - 1])) / (2 * math.pi)
     nominal = load_model(case.model_path)
     assert nominal.n_dofs == CONFIG.n_modes and len(nominal.elements) == 0

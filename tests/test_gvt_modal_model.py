@@ -26,8 +26,8 @@ def _modes():
 def test_modes_of_a_physical_model_rebuild_it_exactly():
     frequencies, shapes = _modes()
     model = modal_model(frequencies, [0.01, 0.03], shapes, ["2:3", "3:3"])
-    np.testing.assert_allclose(model.mass.numpy(), MASS, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(model.stiffness.numpy(), STIFFNESS, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(model.mass.detach().numpy(), MASS, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(model.stiffness.detach().numpy(), STIFFNESS, rtol=1e-12, atol=1e-9)
     np.testing.assert_allclose(model.linear_modes().freq_hz, frequencies, rtol=1e-12)
     modal_damping = shapes.T @ model.damping.numpy() @ shapes
     np.testing.assert_allclose(modal_damping, np.diag(2 * np.array([0.01, 0.03]) * 2 * np.pi * frequencies), atol=1e-10)
@@ -70,7 +70,7 @@ def test_toml_form(tmp_path):
         )
     )
     model = load_modal_model(path)
-    np.testing.assert_allclose(model.mass.numpy(), MASS, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(model.mass.detach().numpy(), MASS, rtol=1e-10, atol=1e-10)
     assert model.elements[0].gap == 1e-3
     path.write_text(path.read_text().replace("damping = 0.02", "damping = [0.1, 0.2, 0.3]"))
     with pytest.raises(ModelFileError, match=r"\[modal_model\].damping"):

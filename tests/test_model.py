@@ -26,7 +26,7 @@ def test_vector_field_matches_hand_written_equations():
     z = rng.normal(size=6)
     x, v = z[:3], z[3:]
     force = np.array([0.7 * x[0] ** 3, -0.4 * (x[1] - x[2]) ** 3, 0.4 * (x[1] - x[2]) ** 3])
-    accel = -np.linalg.solve(model.mass.numpy(), model.stiffness.numpy() @ x + force)
+    accel = -np.linalg.solve(model.mass.detach().numpy(), model.stiffness.detach().numpy() @ x + force)
     got = model.vector_field(torch.tensor(z, dtype=F64))
     assert got.dtype == F64
     np.testing.assert_allclose(got.numpy(), np.concatenate([v, accel]), rtol=1e-13, atol=1e-13)
@@ -44,7 +44,7 @@ def test_energy_matches_hand_written_formula():
     model = three_dof_model()
     z = np.array([0.3, -0.2, 0.5, 1.0, 0.4, -0.7])
     x, v = z[:3], z[3:]
-    mass, stiffness = model.mass.numpy(), model.stiffness.numpy()
+    mass, stiffness = model.mass.detach().numpy(), model.stiffness.detach().numpy()
     expected = (0.5 * v @ mass @ v + 0.5 * x @ stiffness @ x
                 + 0.25 * 0.7 * x[0] ** 4 - 0.25 * 0.4 * (x[1] - x[2]) ** 4)
     assert model.energy(torch.tensor(z, dtype=F64)).item() == pytest.approx(expected, rel=1e-14)

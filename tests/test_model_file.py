@@ -22,7 +22,7 @@ def test_the_issue_example_loads(tmp_path, twodof_text):
     assert model.name == "twodof"
     assert model.dof_labels == ("1:1", "2:1")
     assert model.mass.dtype == torch.float64
-    np.testing.assert_array_equal(model.stiffness.numpy(), TWODOF_STIFFNESS)
+    np.testing.assert_array_equal(model.stiffness.detach().numpy(), TWODOF_STIFFNESS)
     z = torch.tensor([0.5, -0.3, 0.2, 0.1], dtype=torch.float64)
     x1, x2 = 0.5, -0.3
     expected = [0.2, 0.1, -(2 * x1 - x2) - 0.5 * x1**3, -(2 * x2 - x1)]  # seed Eq. (2)
@@ -74,8 +74,8 @@ def test_matrix_files_load(tmp_path, suffix, writer):
     writer(tmp_path / "sub" / f"K{suffix}", STIFFNESS_3)
     text = model_toml(f"sub/M{suffix}", f"sub/K{suffix}", [(["1"], 2.0)], dofs=["1", "2", "3"])
     model = load_model(write_model(tmp_path, text))  # paths are relative to the TOML file
-    np.testing.assert_array_equal(model.mass.numpy(), MASS_3)
-    np.testing.assert_array_equal(model.stiffness.numpy(), STIFFNESS_3)
+    np.testing.assert_array_equal(model.mass.detach().numpy(), MASS_3)
+    np.testing.assert_array_equal(model.stiffness.detach().numpy(), STIFFNESS_3)
     assert model.stiffness.dtype == torch.float64
 
 

@@ -107,8 +107,8 @@ def test_the_tongue_is_followed_from_the_resonance_by_a_seeded_jump(narrow_branc
             orbit = reference.orbit_at_energy(ref_model, z0 * (1 + 1e-3), point.period, point.energy)
             assert abs(orbit.freq_hz - point.freq_hz) < 1e-7 * point.freq_hz
         # mode 2 takes up the energy: modal amplitude grows, with the side's sign
-        q2 = np.array([shapes[:, 1] @ model.mass.numpy() @ p.z0[:2].numpy() for p in branch.points])
-        q1 = shapes[:, 0] @ model.mass.numpy() @ branch.points[-1].z0[:2].numpy()
+        q2 = np.array([shapes[:, 1] @ model.mass.detach().numpy() @ p.z0[:2].numpy() for p in branch.points])
+        q1 = shapes[:, 0] @ model.mass.detach().numpy() @ branch.points[-1].z0[:2].numpy()
         assert np.all(np.diff(np.abs(q2)) > 0) and abs(q2[-1]) > 0.5 * abs(q1)
         assert np.sign(q2[-1] * q1) == -branch.side
 

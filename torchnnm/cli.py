@@ -48,6 +48,13 @@ def _positive(text: str) -> float:
     return value
 
 
+def _names(text: str) -> tuple[str, ...]:
+    names = tuple(name.strip() for name in text.split(","))
+    if not all(names):
+        raise argparse.ArgumentTypeError(f"must be comma-separated names like k3,nonlinearity.1.gap, got {text!r}")
+    return names
+
+
 def _positive_int(text: str) -> int:
     try:
         value = int(text)
@@ -124,6 +131,10 @@ def _build_parser() -> argparse.ArgumentParser:
     backbone.add_argument("--resonance-max-ratio", type=float, default=None,
                           help="follow the multiplier pairs of the coupled linear modes up to this frequency "
                                "ratio to the NNM, to find k:1 internal resonances narrower than a step (0: off)")
+    backbone.add_argument("--sensitivities", type=_names, default=(),
+                          help="comma-separated scalar parameters, e.g. k3 or nonlinearity.0.k3,nonlinearity.1.gap: "
+                               "branch.csv gets a column dfreq_d_<name> per parameter, the derivative of each "
+                               "point's frequency at fixed energy [Hz per unit]")
     backbone.add_argument("--resume", action="store_true",
                           help="continue the branch stored in --out from its last point")
     backbone.add_argument("--overwrite", action="store_true",
@@ -250,7 +261,7 @@ def _run_backbone(args: argparse.Namespace) -> int:
                                 phase=args.phase, energy_start=args.energy_start, out=args.out,
                                 on_point=each_point if hooks else None, resume=args.resume,
                                 follow_tongues=args.tongue_points if args.follow_tongues else 0,
-                                overwrite=args.overwrite)
+                                overwrite=args.overwrite, sensitivities=args.sensitivities)
         stop_reason = result.stop_reason
     finally:
         board.close()

@@ -28,15 +28,27 @@ def _array_bytes(tensor: torch.Tensor) -> bytes:
     return repr(array.shape).encode() + array.tobytes()
 
 
+def _parameter_repr(value: torch.Tensor) -> bytes:
+    """An element parameter as its number (or tuple of numbers) was written before parameters were
+    tensors, so that stores fingerprinted then still resume."""
+    numbers = value.detach().tolist()
+    return repr(tuple(numbers) if isinstance(numbers, list) else numbers).encode()
+
+
 def _element_bytes(element: torch.nn.Module) -> bytes:
+    names = getattr(type(element), "parameter_names", ())
+    attributes = {key: value for key, value in vars(element).items() if not key.startswith("_") and key != "training"}
+    attributes.update({key: getattr(element, key) for key in names})
     fields = []
-    for key, value in sorted(vars(element).items()):
-        if key.startswith("_") or key == "training":
-            continue
-        fields.append(key.encode() + b"=" + (_array_bytes(value) if isinstance(value, torch.Tensor)
-                                              else repr(value).encode()))
+    for key, value in sorted(attributes.items()):
+        if key in names:
+            fields.append(key.encode() + b"=" + _parameter_repr(torch.as_tensor(value)))
+        else:
+            fields.append(key.encode() + b"=" + (_array_bytes(value) if isinstance(value, torch.Tensor)
+                                                  else repr(value).encode()))
     for key, value in sorted(element.named_buffers()) + sorted(element.named_parameters()):
-        fields.append(key.encode() + b"=" + _array_bytes(value))
+        if key not in names:
+            fields.append(key.encode() + b"=" + _array_bytes(value))
     return type(element).__name__.encode() + b"(" + b",".join(fields) + b")"
 
 

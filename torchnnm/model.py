@@ -51,6 +51,14 @@ def _check_matrix(name: str, matrix: torch.Tensor, n: int | None) -> None:
         )
 
 
+def _as_parameter(matrix: torch.Tensor) -> torch.nn.Parameter:
+    """``matrix`` as a float64 parameter: a parameter is shared as it is (a model derived from another,
+    such as its conservative part, keeps the same leaves), any other tensor is copied."""
+    if isinstance(matrix, torch.nn.Parameter) and matrix.dtype == DTYPE:
+        return matrix
+    return torch.nn.Parameter(matrix.detach().clone(), requires_grad=False)
+
+
 class StructuralModel(torch.nn.Module):
     """Conservative (or later damped) structure with localised nonlinear elements.
 
@@ -65,8 +73,15 @@ class StructuralModel(torch.nn.Module):
         Only :meth:`forced_vector_field` uses it: the NNM solvers (``vector_field``,
         ``tangent_operator``, ``energy``) always see the undamped, unforced system.
 
-    The module holds ``M^-1 K`` and ``M^-1`` (float64 buffers) so the vector field is two dense
-    products; the state is ``z = [x; v]`` of shape ``(..., 2n)``.
+    ``mass`` and ``stiffness`` are float64 :class:`torch.nn.Parameter`s, and so are the elements'
+    parameters (``nonlinearity.<index>.<name>``, see
+    :attr:`~torchnnm.elements.AbstractElement.parameter_names`): ``named_parameters()`` lists what
+    :mod:`torchnnm.sensitivity` differentiates NNMs with respect to. They start frozen
+    (``requires_grad=False``: the solvers build no graphs); ``model.requires_grad_()`` or
+    ``model.get_parameter(name).requires_grad_()`` selects them. The solvers use ``M^-1 K``,
+    ``M^-1`` and ``M^-1 C``, computed without a graph and recomputed when ``mass``, ``stiffness`` or
+    ``damping`` is changed in place, so the vector field is two dense products; the state is
+    ``z = [x; v]`` of shape ``(..., 2n)``.
     """
 
     def __init__(
@@ -100,19 +115,50 @@ class StructuralModel(torch.nn.Module):
                 )
         self.name = name
         self.dof_labels = tuple(labels)
-        self.elements = torch.nn.ModuleList(elements)
-        eye = torch.eye(n, dtype=DTYPE)
-        mass_inverse = torch.cholesky_solve(eye, cholesky)
-        self.register_buffer("mass", mass)
-        self.register_buffer("stiffness", stiffness)
-        self.register_buffer("mass_inverse", 0.5 * (mass_inverse + mass_inverse.T))
-        self.register_buffer("minv_stiffness", torch.cholesky_solve(stiffness, cholesky))
+        self.nonlinearity = torch.nn.ModuleList(elements)
+        self.mass = _as_parameter(mass)
+        self.stiffness = _as_parameter(stiffness)
         if damping is None:
             damping = torch.zeros_like(mass)
-        damping = torch.as_tensor(damping, dtype=DTYPE)
+        damping = torch.as_tensor(damping, dtype=DTYPE).detach()
         _check_matrix("damping", damping, n)
         self.register_buffer("damping", damping)
-        self.register_buffer("minv_damping", torch.cholesky_solve(damping, cholesky))
+        self._derived_from: tuple[int, ...] = ()
+        self._derived: dict[str, torch.Tensor] = {}
+
+    @property
+    def elements(self) -> torch.nn.ModuleList:
+        """The nonlinear elements (registered as ``nonlinearity``, the model file's table name)."""
+        return self.nonlinearity
+
+    def _derived_matrix(self, name: str) -> torch.Tensor:
+        """``M^-1``, ``M^-1 K`` or ``M^-1 C`` (no graph), recomputed after a change to ``M``, ``K`` or ``C``."""
+        sources = (self.mass, self.stiffness, self.damping)
+        key = tuple(v for t in sources for v in (id(t), t._version))
+        if key != self._derived_from:
+            with torch.no_grad():
+                cholesky = torch.linalg.cholesky(self.mass)
+                mass_inverse = torch.cholesky_solve(torch.eye(self.n_dofs, dtype=DTYPE), cholesky)
+                self._derived = {"mass_inverse": 0.5 * (mass_inverse + mass_inverse.T),
+                                 "minv_stiffness": torch.cholesky_solve(self.stiffness, cholesky),
+                                 "minv_damping": torch.cholesky_solve(self.damping, cholesky)}
+            self._derived_from = key
+        return self._derived[name]
+
+    @property
+    def mass_inverse(self) -> torch.Tensor:
+        """``M^-1`` ``(n, n)`` [1/kg]."""
+        return self._derived_matrix("mass_inverse")
+
+    @property
+    def minv_stiffness(self) -> torch.Tensor:
+        """``M^-1 K`` ``(n, n)`` [1/s^2]."""
+        return self._derived_matrix("minv_stiffness")
+
+    @property
+    def minv_damping(self) -> torch.Tensor:
+        """``M^-1 C`` ``(n, n)`` [1/s]."""
+        return self._derived_matrix("minv_damping")
 
     @property
     def n_dofs(self) -> int:
@@ -228,6 +274,6 @@ class StructuralModel(torch.nn.Module):
 
     def linear_modes(self) -> LinearModes:
         """Undamped linear modes of ``(K, M)``, ascending, mass-normalised."""
-        eigenvalues, shapes = scipy.linalg.eigh(self.stiffness.numpy(), self.mass.numpy())
+        eigenvalues, shapes = scipy.linalg.eigh(self.stiffness.detach().numpy(), self.mass.detach().numpy())
         omega = np.sqrt(np.clip(eigenvalues, 0.0, None))
         return LinearModes(omega=omega, shapes=shapes)

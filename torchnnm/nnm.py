@@ -1,9 +1,10 @@
 """High-level entry point: compute an NNM branch from a linear mode and store it as it goes."""
 from __future__ import annotations
 
+import copy
 import shutil
 import time
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
@@ -143,10 +144,11 @@ def _branch_meta(model: StructuralModel, mode: int, phase: str, integrator: Abst
 
 
 def _check_resumable(out: Path, stored_meta: dict, meta: dict) -> None:
-    for key in ("model", "mode", "phase", "n_dofs"):
-        if key in stored_meta and stored_meta[key] != meta[key]:
+    stored = {"sensitivities": [], **stored_meta}  # stores from before sensitivities had none
+    for key in ("model", "mode", "phase", "n_dofs", "sensitivities"):
+        if key in stored and stored[key] != meta[key]:
             raise ValueError(
-                f"{out}: cannot resume: the folder holds a branch with {key}={stored_meta[key]!r}, "
+                f"{out}: cannot resume: the folder holds a branch with {key}={stored[key]!r}, "
                 f"this run asks for {key}={meta[key]!r}; use another output folder"
             )
     changed = fingerprint_changes(stored_meta.get("fingerprint", {}), meta["fingerprint"])
@@ -207,6 +209,7 @@ def compute_branch(
     tongue_config: ContinuationConfig | None = None,
     start: StartGuess | None = None,
     overwrite: bool = False,
+    sensitivities: Sequence[str] = (),
 ) -> BranchResult:
     """Continue the NNM branch of linear mode ``mode`` (1-based) until a stop criterion.
 
@@ -230,8 +233,18 @@ def compute_branch(
     ``start`` replaces the linear-mode start by a given orbit of mode ``mode``'s branch (e.g. the
     backbone beyond a tongue from :func:`torchnnm.detour.past_tongue`); its ``phase_dof`` sets the
     velocity phase condition.
+
+    ``sensitivities`` names scalar parameters (``nonlinearity.0.k3``, or ``k3`` where unique): each
+    point then gets a column ``dfreq_d_<name>``, the derivative of its frequency at fixed energy
+    [Hz per unit of the parameter] (:class:`~torchnnm.sensitivity.BranchSensitivity`; tongues do
+    not get them).
     """
+    from .sensitivity import BranchSensitivity
+
     integrator = integrator if integrator is not None else make_integrator(DEFAULT_INTEGRATOR)
+    sensitivity = BranchSensitivity(model, sensitivities, integrator) if sensitivities else None
+    if any(p.requires_grad for p in model.parameters()):  # the solver builds no graphs
+        model = copy.deepcopy(model).requires_grad_(False)
     left_out = tuple(f"{e.type_name} ({e.extra_repr()})" for e in model.elements if not e.conservative)
     fingerprinted = model
     if left_out:  # the NNM is a periodic orbit of the conservative part
@@ -242,15 +255,16 @@ def compute_branch(
         raise ValueError(f"start: give either energy_start or a start orbit of mode {mode}, "
                          f"not energy_start={energy_start} with a start of mode {start.mode}")
     problem = ShootingProblem(Flow(model, integrator), make_phase(phase, start, model))
-    meta = {**_branch_meta(fingerprinted, mode, phase, integrator, config.newton), "left_out": list(left_out)}
+    meta = {**_branch_meta(fingerprinted, mode, phase, integrator, config.newton), "left_out": list(left_out),
+            "sensitivities": list(sensitivity.names) if sensitivity else []}
+    columns = STABILITY_COLUMNS + (sensitivity.columns if sensitivity else ())
     writer, state, n_resumed, watch_origin, stored_events = None, None, 0, None, []
     if out is not None:
         out = Path(out)
         existing = read_branch(out) if _prepare_folder(out, resume=resume, overwrite=overwrite) else None
         if existing is not None:
             _check_resumable(out, existing.meta, meta)
-            writer = BranchWriter(out, scaling=existing.scaling, meta=meta, append=True,
-                                  extra_columns=STABILITY_COLUMNS)
+            writer = BranchWriter(out, scaling=existing.scaling, meta=meta, append=True, extra_columns=columns)
             stored = writer.stored
             last = len(stored) - 1
             monodromy = problem.flow.evaluate(
@@ -262,8 +276,7 @@ def compute_branch(
             stored_events = _kept_events(out, n_resumed)
         else:
             scaling = UnknownScaling(state_scale(model, start.z0, start.period), start.period).vector
-            writer = BranchWriter(out, scaling=scaling.numpy(), meta=meta,
-                                  extra_columns=STABILITY_COLUMNS)
+            writer = BranchWriter(out, scaling=scaling.numpy(), meta=meta, extra_columns=columns)
             write_events_csv([], out / "events.csv")
             write_event_store([], out)
     continuation = Continuation(problem, start.z0, start.period, config, resume=state, watch_origin=watch_origin)
@@ -278,7 +291,7 @@ def compute_branch(
                 if point.events:
                     write_event_store(stored_events + [e for p in points for e in p.events], out)
                     write_events_csv(point.events, out / "events.csv", append=True)
-                writer.append(point, stability_columns(point))
+                writer.append(point, {**stability_columns(point), **(sensitivity(point) if sensitivity else {})})
             if on_point is not None:
                 on_point(point)
     finally:

@@ -40,7 +40,7 @@ def linear_mode_start(
     """
     modes = model.linear_modes()
     n = model.n_dofs
-    eigenvalues = scipy.linalg.eigvalsh(model.stiffness.numpy(), model.mass.numpy())  # omega^2 [1/s^2]
+    eigenvalues = scipy.linalg.eigvalsh(model.stiffness.detach().numpy(), model.mass.detach().numpy())  # omega^2 [1/s^2]
     lowest = float(eigenvalues[0])
     if lowest < -1e-8 * float(np.abs(eigenvalues).max()):
         raise ValueError(f"model '{model.name}': the stiffness matrix is not positive semi-definite (lowest "

@@ -156,14 +156,14 @@ def _kept_flexibility(aircraft: StructuralModel, shapes: np.ndarray, omega: np.n
     out = []
     for element in aircraft.elements:
         b = element.localisation.numpy()
-        full = float(b @ scipy.linalg.solve(aircraft.stiffness.numpy(), b, assume_a="sym"))
+        full = float(b @ scipy.linalg.solve(aircraft.stiffness.detach().numpy(), b, assume_a="sym"))
         out.append(float(np.sum((b @ shapes) ** 2 / omega**2)) / full)
     return tuple(out)
 
 
 def _write_nominal(path: Path, model: StructuralModel, damping_ratio: float) -> Path:
-    np.savez(path.parent / "M.npz", mass=model.mass.numpy())
-    np.savez(path.parent / "K.npz", stiffness=model.stiffness.numpy())
+    np.savez(path.parent / "M.npz", mass=model.mass.detach().numpy())
+    np.savez(path.parent / "K.npz", stiffness=model.stiffness.detach().numpy())
     lines = ["# Linear modal model of the aircraft (torchnnm.diagnose.aircraft_case)"]
     lines += _table("[model]", {"name": "aircraft-modal", "mass": "M.npz", "stiffness": "K.npz",
                                 "dofs": list(model.dof_labels)})
@@ -179,7 +179,7 @@ def draw_aircraft_case(folder: str | Path, config: AircraftCaseConfig = Aircraft
     aircraft_path, fe_model, reduction = _reduced_aircraft(folder, config)
     aircraft = load_model(aircraft_path)
     torsion = wing_torsion_mode(aircraft_path.parent / "modes.csv", aircraft, config.n_modes)
-    eigenvalues, shapes = scipy.linalg.eigh(aircraft.stiffness.numpy(), aircraft.mass.numpy(),
+    eigenvalues, shapes = scipy.linalg.eigh(aircraft.stiffness.detach().numpy(), aircraft.mass.detach().numpy(),
                                             subset_by_index=[0, config.n_modes - 1])
     omega = np.sqrt(eigenvalues)
     connections = tuple((aircraft.dof_labels[e.dofs[0]], aircraft.dof_labels[e.dofs[1]]) for e in aircraft.elements)

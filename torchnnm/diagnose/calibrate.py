@@ -179,7 +179,7 @@ class StiffnessTerm:
 
 def connection_stiffness(model: StructuralModel, connection: Location) -> float:
     """Nominal stiffness [N/m] of a connection: ``-K_ij`` between two DOFs, the row sum to ground."""
-    stiffness = model.stiffness.numpy()
+    stiffness = model.stiffness.detach().numpy()
     index = connection.indices(model)
     return float(-stiffness[index[0], index[1]] if len(index) == 2 else stiffness[index[0]].sum())
 
@@ -190,19 +190,19 @@ def stiffness_terms(model: StructuralModel, modes: Sequence[int]) -> list[Stiffn
     if len(connections) <= MAX_CONNECTIONS:
         return [StiffnessTerm(c.name, c.vector(model), connection_stiffness(model, c)) for c in connections]
     linear = model.linear_modes()
-    return [StiffnessTerm(f"mode {j + 1}", model.mass.numpy() @ linear.shapes[:, j], float(linear.omega[j] ** 2))
+    return [StiffnessTerm(f"mode {j + 1}", model.mass.detach().numpy() @ linear.shapes[:, j], float(linear.omega[j] ** 2))
             for j in modes]
 
 
 def calibrated_model(model: StructuralModel, terms: Sequence[StiffnessTerm], stiffness_factors: Sequence[float],
                      modes: Sequence[int], damping_factors: Sequence[float]) -> StructuralModel:
     """``model`` with each stiffness term times ``f`` and each mode's damping ratio times ``z_j``."""
-    stiffness = model.stiffness.numpy().copy()
+    stiffness = model.stiffness.detach().numpy().copy()
     for term, factor in zip(terms, stiffness_factors):
         stiffness += (float(factor) - 1.0) * term.nominal * np.outer(term.vector, term.vector)
     linear = model.linear_modes()
     shapes = linear.shapes[:, list(modes)]
-    left = model.mass.numpy() @ shapes
+    left = model.mass.detach().numpy() @ shapes
     modal_damping = np.diag(shapes.T @ model.damping.numpy() @ shapes)
     damping = model.damping.numpy() + (left * (modal_damping * (np.asarray(damping_factors, dtype=float) - 1.0))) @ left.T
     return StructuralModel(model.mass, stiffness, list(model.elements), dof_labels=model.dof_labels,

@@ -117,7 +117,7 @@ class ModalDampingChange(AbstractElement):
     def __init__(self, model: StructuralModel, modes: Sequence[int], ratios: Sequence[float | torch.Tensor]) -> None:
         super().__init__(model.n_dofs, list(range(model.n_dofs)))
         linear = model.linear_modes()
-        left = model.mass.numpy() @ linear.shapes[:, list(modes)]
+        left = model.mass.detach().numpy() @ linear.shapes[:, list(modes)]
         self.register_buffer("left", torch.as_tensor(left))
         self.register_buffer("omega", torch.as_tensor(linear.omega[list(modes)]))
         self.modes = tuple(int(m) for m in modes)
@@ -192,7 +192,7 @@ class Location:
 
 def connections(model: StructuralModel, *, tolerance: float = 1e-9) -> list[Location]:
     """Candidate locations: DOF pairs coupled in ``K`` and DOFs with a spring to ground (row sum)."""
-    stiffness = model.stiffness.numpy()
+    stiffness = model.stiffness.detach().numpy()
     scale = np.abs(stiffness).max()
     labels = model.dof_labels
     out = []
@@ -239,7 +239,8 @@ def build_element(
     for key, value in parameters.items():
         if isinstance(value, torch.Tensor) and key in spec.attributes:
             current = getattr(element, spec.attributes[key])
-            setattr(element, spec.attributes[key], (value,) if isinstance(current, tuple) else value)
+            vector = isinstance(current, (tuple, list)) or (isinstance(current, torch.Tensor) and current.dim() == 1)
+            setattr(element, spec.attributes[key], (value,) if vector else value)
     return element
 
 

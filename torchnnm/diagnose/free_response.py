@@ -26,7 +26,7 @@ def free_response_basis(model: StructuralModel, run: MeasuredRun, band: tuple[fl
     linear part (``M, C, K``; the model's elements left out), each started at ``t = 0`` with unit
     complex amplitude: real and imaginary parts."""
     n = model.n_dofs
-    mass, stiffness, damping = (model.mass.numpy(), model.stiffness.numpy(), model.damping.numpy())
+    mass, stiffness, damping = (model.mass.detach().numpy(), model.stiffness.detach().numpy(), model.damping.numpy())
     system = np.block([[np.zeros((n, n)), np.eye(n)],
                        [-np.linalg.solve(mass, stiffness), -np.linalg.solve(mass, damping)]])
     rates, vectors = np.linalg.eig(system)

@@ -410,7 +410,7 @@ def screen_frf(
     low = min(run.frequency.min() for run in runs)
     high = max(run.frequency.max() for run in runs)
     modes = [j for j, f in enumerate(linear.freq_hz) if low <= f <= high]
-    modal = model.mass.numpy() @ linear.shapes[:, modes]
+    modal = model.mass.detach().numpy() @ linear.shapes[:, modes]
     mode_columns = list(range(count, count + len(modes)))
     vectors.append(modal.T)
     vectors = np.concatenate(vectors, axis=0).T

@@ -58,7 +58,7 @@ def supported(model: StructuralModel, elements: Sequence[AbstractElement]) -> bo
 
 def _linear_part(model: StructuralModel, elements: Sequence[AbstractElement]) -> tuple[np.ndarray, np.ndarray]:
     """``K`` and ``C`` (n, n) with the linear changes among ``elements`` folded in."""
-    stiffness = model.stiffness.numpy().copy()
+    stiffness = model.stiffness.detach().numpy().copy()
     damping = model.damping.numpy().copy()
     for element in elements:
         if isinstance(element, LinearSpring):
@@ -124,7 +124,7 @@ class LocalisedSimulator:
         if key not in self._cache:
             if len(self._cache) > 8:
                 self._cache.clear()
-            self._cache[key] = _transfer(self.model.mass.numpy(), stiffness, damping, run.n_samples,
+            self._cache[key] = _transfer(self.model.mass.detach().numpy(), stiffness, damping, run.n_samples,
                                          run.sample_rate, self.band)
         return self._cache[key]
 
@@ -250,7 +250,7 @@ def _free_response(transfer: _Transfer, model: StructuralModel, z0: np.ndarray, 
                    sample_rate: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Modal displacement, velocity and acceleration (T, m) of the unforced linear part from ``z0`` (2n,)."""
     n, m = model.n_dofs, transfer.shapes.shape[1]
-    left = transfer.shapes.T @ model.mass.numpy()
+    left = transfer.shapes.T @ model.mass.detach().numpy()
     initial = np.concatenate([left @ z0[:n], left @ z0[n:]])
     system = np.block([[np.zeros((m, m)), np.eye(m)], [-np.diag(transfer.omega_modes**2), -transfer.modal_damping]])
     rates, vectors = np.linalg.eig(system)

@@ -70,7 +70,7 @@ def choose_method(model: StructuralModel, requested: str) -> tuple[str, str]:
         if requested not in METHODS:
             raise ValueError(f"screening must be 'auto' or one of {METHODS}, got {requested!r}")
         return requested, "as requested"
-    condition = float(np.linalg.cond(model.mass.numpy()))
+    condition = float(np.linalg.cond(model.mass.detach().numpy()))
     if condition > AUTO_CONDITION:
         return "output", f"auto: cond(M) = {condition:.2g} > {AUTO_CONDITION:.0e} amplifies the state noise"
     return "equation", f"auto: cond(M) = {condition:.2g} <= {AUTO_CONDITION:.0e}"

@@ -62,7 +62,7 @@ def write_updated_model(
             original = (source.parent / model_table[key]).resolve()
             model_table[key] = os.path.relpath(original, target.parent.resolve())
     if stiffness_changes or calibrated:
-        stiffness = model.stiffness.numpy().copy()
+        stiffness = model.stiffness.detach().numpy().copy()
         for labels, k in stiffness_changes:
             b = np.zeros(model.n_dofs)
             b[model.dof_index(labels[0])] = 1.0

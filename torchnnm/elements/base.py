@@ -34,6 +34,23 @@ class AbstractElement(torch.nn.Module, abc.ABC):
 
     type_name: ClassVar[str]
     conservative: ClassVar[bool] = True
+    parameter_names: ClassVar[tuple[str, ...]] = ()
+    """Attributes that are model parameters: a number (or a sequence of numbers) assigned to one is
+    stored as a float64 :class:`torch.nn.Parameter`, so ``model.named_parameters()`` lists it (as
+    ``nonlinearity.<index>.<name>``) and NNMs can be differentiated with respect to it
+    (:mod:`torchnnm.sensitivity`). It starts frozen (``requires_grad=False``), so that solvers build
+    no graphs; ``requires_grad_()`` selects it for differentiation. A plain tensor assigned to one replaces the parameter, for callers
+    that evaluate the element at trial values (the diagnose fits)."""
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name in type(self).parameter_names and not isinstance(value, torch.nn.Parameter):
+            if isinstance(value, (tuple, list)) and any(isinstance(v, torch.Tensor) for v in value):
+                value = torch.stack([torch.as_tensor(v, dtype=torch.float64) for v in value])
+            if isinstance(value, torch.Tensor):
+                self._parameters.pop(name, None)
+            else:
+                value = torch.nn.Parameter(torch.tensor(value, dtype=torch.float64), requires_grad=False)
+        super().__setattr__(name, value)
 
     def __init__(self, n_dofs: int, dofs: Sequence[int]) -> None:
         super().__init__()
@@ -174,6 +191,11 @@ class ConnectionElement(AbstractElement):
         k, c = self.law_derivatives(x, v)
         outer = torch.outer(self.localisation, self.localisation)
         return outer * k, outer * c
+
+
+def number(value: float | torch.Tensor) -> float:
+    """A parameter's value as a float, without autograd's warning for one that requires a gradient."""
+    return float(value.detach()) if isinstance(value, torch.Tensor) else float(value)
 
 
 def resolve_connection_dofs(

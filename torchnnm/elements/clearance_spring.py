@@ -7,6 +7,7 @@ from typing import Any
 import torch
 
 from .base import (
+    number,
     ConnectionElement,
     ElementSpecError,
     read_float,
@@ -41,6 +42,7 @@ class ClearanceSpring(ConnectionElement):
     """
 
     type_name = "clearance_spring"
+    parameter_names = ("gap", "stiffness", "regularisation")
 
     def __init__(
         self, n_dofs: int, dofs: Sequence[int], gap: float, stiffness: float, regularisation: float
@@ -82,6 +84,6 @@ class ClearanceSpring(ConnectionElement):
 
     def extra_repr(self) -> str:
         return (
-            f"dofs={self.dofs}, gap={self.gap:g}, stiffness={self.stiffness:g}, "
-            f"regularisation={self.regularisation:g}"
+            f"dofs={self.dofs}, gap={number(self.gap):g}, stiffness={number(self.stiffness):g}, "
+            f"regularisation={number(self.regularisation):g}"
         )

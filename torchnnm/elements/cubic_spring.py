@@ -7,6 +7,7 @@ from typing import Any
 import torch
 
 from .base import (
+    number,
     ConnectionElement,
     read_float,
     reject_unknown_keys,
@@ -21,6 +22,7 @@ class CubicSpring(ConnectionElement):
     """
 
     type_name = "cubic_spring"
+    parameter_names = ("k3",)
 
     def __init__(self, n_dofs: int, dofs: Sequence[int], k3: float) -> None:
         super().__init__(n_dofs, dofs)
@@ -34,11 +36,11 @@ class CubicSpring(ConnectionElement):
 
     @classmethod
     def stacked_law(cls, elements: Sequence[CubicSpring], d: torch.Tensor, d_dot: torch.Tensor) -> torch.Tensor:
-        return d.new_tensor([e.k3 for e in elements]) * d**3
+        return torch.stack([torch.as_tensor(e.k3, dtype=d.dtype) for e in elements]) * d**3
 
     @classmethod
     def stacked_law_function(cls, elements: Sequence[CubicSpring]) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
-        k3 = torch.tensor([e.k3 for e in elements], dtype=torch.float64)
+        k3 = torch.tensor([float(e.k3) for e in elements], dtype=torch.float64)
         return lambda d, d_dot: k3 * (d * d * d)
 
     @classmethod
@@ -49,4 +51,4 @@ class CubicSpring(ConnectionElement):
         return cls(n_dofs, resolve_connection_dofs(spec, resolve_dof), read_float(spec, "k3"))
 
     def extra_repr(self) -> str:
-        return f"dofs={self.dofs}, k3={self.k3:g}"
+        return f"dofs={self.dofs}, k3={number(self.k3):g}"

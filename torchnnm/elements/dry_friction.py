@@ -7,6 +7,7 @@ from typing import Any
 import torch
 
 from .base import (
+    number,
     ConnectionElement,
     ElementSpecError,
     read_float,
@@ -23,6 +24,7 @@ class DryFriction(ConnectionElement):
     """
 
     type_name = "dry_friction"
+    parameter_names = ("friction_force", "velocity_scale")
     conservative = False
 
     def __init__(
@@ -55,4 +57,4 @@ class DryFriction(ConnectionElement):
         )
 
     def extra_repr(self) -> str:
-        return f"dofs={self.dofs}, force={self.friction_force:g}, velocity_scale={self.velocity_scale:g}"
+        return f"dofs={self.dofs}, force={number(self.friction_force):g}, velocity_scale={number(self.velocity_scale):g}"

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .base import ConnectionElement, ElementSpecError, read_float, reject_unknown_keys, resolve_connection_dofs
+from .base import ConnectionElement, ElementSpecError, number, read_float, reject_unknown_keys, resolve_connection_dofs
 
 
 PERIODIC_OVERSAMPLING = 8
@@ -120,6 +120,7 @@ class JenkinsFriction(ConnectionElement):
     """
 
     type_name = "jenkins_friction"
+    parameter_names = ("stiffness", "slip_displacement")
     conservative = False
     has_memory = True
 
@@ -202,4 +203,4 @@ class JenkinsFriction(ConnectionElement):
         return cls(n_dofs, resolve_connection_dofs(spec, resolve_dof), stiffness, displacement)
 
     def extra_repr(self) -> str:
-        return f"dofs={self.dofs}, stiffness={float(self.stiffness):g}, slip_displacement={float(self.slip_displacement):g}"
+        return f"dofs={self.dofs}, stiffness={number(self.stiffness):g}, slip_displacement={number(self.slip_displacement):g}"

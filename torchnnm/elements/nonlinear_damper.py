@@ -7,6 +7,7 @@ from typing import Any
 import torch
 
 from .base import (
+    number,
     ConnectionElement,
     ElementSpecError,
     read_float,
@@ -23,6 +24,7 @@ class NonlinearDamper(ConnectionElement):
     """
 
     type_name = "nonlinear_damper"
+    parameter_names = ("c", "exponent")
     conservative = False
 
     def __init__(self, n_dofs: int, dofs: Sequence[int], c: float, exponent: float) -> None:
@@ -51,4 +53,4 @@ class NonlinearDamper(ConnectionElement):
         )
 
     def extra_repr(self) -> str:
-        return f"dofs={self.dofs}, c={self.c:g}, exponent={self.exponent:g}"
+        return f"dofs={self.dofs}, c={number(self.c):g}, exponent={number(self.exponent):g}"

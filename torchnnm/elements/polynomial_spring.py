@@ -7,6 +7,7 @@ from typing import Any
 import torch
 
 from .base import (
+    number,
     ConnectionElement,
     ElementSpecError,
     reject_unknown_keys,
@@ -22,6 +23,7 @@ class PolynomialSpring(ConnectionElement):
     """
 
     type_name = "polynomial_spring"
+    parameter_names = ("coefficients",)
 
     def __init__(
         self, n_dofs: int, dofs: Sequence[int], powers: Sequence[int], coefficients: Sequence[float]
@@ -35,7 +37,7 @@ class PolynomialSpring(ConnectionElement):
         if any(int(p) != p or p < 2 for p in powers) or len(set(powers)) != len(powers):
             raise ElementSpecError(f"'powers' must be distinct integers >= 2, got {list(powers)}")
         self.powers = tuple(int(p) for p in powers)
-        self.coefficients = tuple(float(c) for c in coefficients)
+        self.coefficients = [float(c) for c in coefficients]
 
     def law(self, d: torch.Tensor, d_dot: torch.Tensor) -> torch.Tensor:
         return sum(k * d**p for p, k in zip(self.powers, self.coefficients))
@@ -63,5 +65,5 @@ class PolynomialSpring(ConnectionElement):
         return cls(n_dofs, resolve_connection_dofs(spec, resolve_dof), powers, coefficients)
 
     def extra_repr(self) -> str:
-        terms = " + ".join(f"{k:g} d^{p}" for p, k in zip(self.powers, self.coefficients))
+        terms = " + ".join(f"{number(k):g} d^{p}" for p, k in zip(self.powers, self.coefficients))
         return f"dofs={self.dofs}, f={terms}"

@@ -111,7 +111,7 @@ def resonating_mode(model: StructuralModel, samples: OrbitSamples, harmonic: int
     that harmonic's modal amplitudes ``|Phi' M X_k|^2`` (0-1). ``exclude``: mode numbers skipped."""
     modes = model.linear_modes()
     vector = harmonic_vector(samples.displacement, harmonic)
-    modal = np.abs(modes.shapes.T @ (model.mass.numpy() @ vector)) ** 2
+    modal = np.abs(modes.shapes.T @ (model.mass.detach().numpy() @ vector)) ** 2
     modal[[m - 1 for m in exclude]] = 0.0
     best = int(np.argmax(modal))
     return best + 1, float(modal[best] / modal.sum())
@@ -132,7 +132,7 @@ class Locking:
 def modal_amplitudes(model: StructuralModel, z0: np.ndarray) -> np.ndarray:
     """``|Phi' M x0|`` ``(n_modes, points)`` of the initial displacements of ``z0`` ``(points, 2n)``."""
     n = model.n_dofs
-    return np.abs(model.linear_modes().shapes.T @ model.mass.numpy() @ np.asarray(z0)[:, :n].T)
+    return np.abs(model.linear_modes().shapes.T @ model.mass.detach().numpy() @ np.asarray(z0)[:, :n].T)
 
 
 def locking_mode(model: StructuralModel, z0: np.ndarray, freq_hz: np.ndarray, stretch: np.ndarray,

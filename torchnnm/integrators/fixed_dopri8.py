@@ -159,6 +159,30 @@ class _LowRankField:
             stiffness = torch.zeros_like(d)
         return stiffness, damping
 
+    def parameter_forcing(self, records: list, parameters: Sequence[tuple[ConnectionElement, int, str]]
+                          ) -> torch.Tensor:
+        """``dg/dp`` ``(S, P, 2n)`` at every recorded stage for scalar element parameters, given as
+        ``(element, its column, attribute)``: ``dlaw/dp`` at the stage deformations times the element's
+        spread row. One autograd call per parameter on the parameter repeated once per stage (the
+        laws are elementwise in their parameters), so every stage gets its own derivative."""
+        d = torch.cat([r[0] for r in records])
+        d_dot = torch.cat([r[1] for r in records])
+        rows = []
+        for element, column, name in parameters:
+            original = getattr(element, name)
+            repeated = original.detach().reshape(()).expand(d.shape[0]).clone().requires_grad_(True)
+            try:
+                setattr(element, name, repeated)
+                with torch.enable_grad():
+                    (derivative,) = torch.autograd.grad(element.law(d[:, column], d_dot[:, column]).sum(), repeated,
+                                                        allow_unused=True)
+            finally:
+                setattr(element, name, original)
+            if derivative is None:
+                derivative = torch.zeros_like(repeated)
+            rows.append(derivative.unsqueeze(-1) * self.spread[column])
+        return torch.stack(rows, dim=1)
+
     def stage_operators(self, records: list) -> _StageOperators:
         """What the tangent pass needs at every recorded stage: the law derivatives, and for a
         small model the whole transposed Jacobians ``(S, 2n, 2n)`` (one product per stage then)."""
@@ -251,6 +275,35 @@ class FixedStepDopri8Integrator(AbstractIntegrator):
         if self.steps is not None and self.steps < 1:
             raise ValueError(f"steps must be >= 1 or None, got {self.steps}")
 
+    @property
+    def tangent_steps(self) -> int | None:
+        """Steps per period of the last propagation with tangents (the discrete map whose derivative
+        the last monodromy is), or ``None`` before the first."""
+        if self.steps is not None:
+            return self.steps
+        index = self._memory.with_tangents
+        return None if index is None else max(_grid_value(index), self.min_steps)
+
+    def parameter_tangents(self, model: StructuralModel, z0: torch.Tensor, period: float,
+                           parameters: Sequence[tuple[int, str]], steps: int | None = None) -> torch.Tensor | None:
+        """``dz(T)/dp`` ``(P, 2n)`` for scalar parameters of the model's elements (``(element index,
+        attribute)``), as forward-mode tangents of the discrete map at ``steps`` per period (default
+        that of the last monodromy, :attr:`tangent_steps`) forced by ``dg/dp`` at every stage: about
+        one tangent pass of ``P`` rows. ``None`` where no step count is known or the model is not
+        made of memoryless connection elements (then the caller differentiates otherwise)."""
+        steps = steps if steps is not None else self.tangent_steps
+        vector_field = _make_field(model)
+        if steps is None or not isinstance(vector_field, _LowRankField) or not parameters:
+            return None
+        elements = list(model.elements)
+        chosen = [(elements[index], index, name) for index, name in parameters]
+        rows = z0.reshape(1, -1)
+        start = torch.zeros(len(chosen), z0.shape[-1], dtype=z0.dtype)
+        with torch.no_grad():
+            run = _Run(vector_field, rows, period, steps, [1.0], state_scale(model, z0, period), start,
+                       forcing=lambda records: vector_field.parameter_forcing(records, chosen))
+        return run.tangents
+
     def propagate(
         self,
         model: StructuralModel,
@@ -323,7 +376,8 @@ class _Run:
     """
 
     def __init__(self, vector_field, rows: torch.Tensor, period: float, steps: int,
-                 fractions: list[float], scale: torch.Tensor, tangents: torch.Tensor | None) -> None:
+                 fractions: list[float], scale: torch.Tensor, tangents: torch.Tensor | None,
+                 forcing=None) -> None:  # noqa: ANN001 - records -> (S, m_t, 2n) forcing of the tangent rates
         tableau = _DOPRI8_TABLEAU
         self.beta = [b.to(rows.dtype) for b in tableau.beta[: _STAGES - 1]]
         self.solution = tableau.c_sol[:_STAGES].to(rows.dtype)
@@ -372,16 +426,18 @@ class _Run:
         self.trajectory_error = (worst.view(shape) / scale).pow(2).mean(-1).sqrt().max()
         self.tangents, self.tangent_error = None, torch.zeros((), dtype=rows.dtype)
         if tangents is not None:
-            self._propagate_tangents(vector_field, records, tangents, scale)
+            self._propagate_tangents(vector_field, records, tangents, scale,
+                                     None if forcing is None else forcing(records))
 
     def _weights(self, h: float) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor]:
         """Stage, solution and error weights of the tableau for a step of ``h`` [s]."""
         return [h * b for b in self.beta], h * self.solution, h * self.error
 
     def _propagate_tangents(self, vector_field, records: list, tangents: torch.Tensor,
-                            scale: torch.Tensor) -> None:
+                            scale: torch.Tensor, forcing: torch.Tensor | None = None) -> None:
         """The same stages for the tangent rows, with the law derivatives of the recorded stages;
-        rates at a stage count as the other half of that stage's evaluation (not counted again)."""
+        rates at a stage count as the other half of that stage's evaluation (not counted again).
+        ``forcing`` ``(S, m_t, 2n)`` is added to the rates at every stage (parameter tangents)."""
         derivatives = vector_field.stage_operators(records)
         shape = tangents.shape
         size = (tangents / scale).abs().amax(dim=1, keepdim=True).clamp_min(1e-300) * scale
@@ -397,9 +453,13 @@ class _Run:
         for count, (stage_weights, step_weights, error_weights) in self.plan:
             for _ in range(count):
                 vector_field.tangent_rate(current, derivatives, stage, k[0])
+                if forcing is not None:
+                    k[0].add_(forcing[stage])
                 for i in range(1, _STAGES):
                     torch.addmv(t, prefixes[i - 1], stage_weights[i - 1], out=inner_flat)
                     vector_field.tangent_rate(inner, derivatives, stage + i, k[i])
+                    if forcing is not None:
+                        k[i].add_(forcing[stage + i])
                 torch.maximum(worst, torch.mv(every, error_weights).abs_(), out=worst)
                 t.addmv_(every, step_weights)
                 stage += _STAGES

@@ -1,0 +1,217 @@
+"""Derivatives of NNM points with respect to model parameters (torchnnm.sensitivity).
+
+References: the Duffing oscillator's exact frequency at fixed energy (Jacobi elliptic functions),
+differentiated in 40-digit arithmetic by mpmath; and central differences of full re-continuations
+of the 2-DOF system of the seed (Richardson-extrapolated), which share no code with the implicit
+derivative but the continuation itself.
+"""
+from __future__ import annotations
+
+import csv
+import math
+import subprocess
+import sys
+
+import mpmath
+import pytest
+import torch
+
+from torchnnm import nnm_at_energy
+from torchnnm.elements import ELEMENT_TYPES
+from torchnnm.examples import example_path
+from torchnnm.io.model_file import load_model
+from torchnnm.model import StructuralModel
+from torchnnm.sensitivity import SensitivityError
+
+F64 = torch.float64
+
+
+def duffing(k: float, k3: float, m: float = 1.0) -> StructuralModel:
+    return StructuralModel(m * torch.eye(1, dtype=F64), k * torch.eye(1, dtype=F64),
+                           [ELEMENT_TYPES["cubic_spring"](1, [0], k3)])
+
+
+def duffing_frequency(k3: float, k: float, m: float, energy: float) -> mpmath.mpf:
+    """``m x'' + k x + k3 x^3 = 0`` at energy ``E``: ``x = A cn(w t | p)``, ``w^2 = (k + k3 A^2) / m``,
+    ``p = k3 A^2 / (2 (k + k3 A^2))``, period ``4 K(p) / w``, with ``E = k A^2 / 2 + k3 A^4 / 4``."""
+    k3, k, m, energy = (mpmath.mpf(v) for v in (k3, k, m, energy))
+    a2 = (-k + mpmath.sqrt(k * k + 4 * k3 * energy)) / k3
+    omega = mpmath.sqrt((k + k3 * a2) / m)
+    return omega / (4 * mpmath.ellipk(k3 * a2 / (2 * (k + k3 * a2))))
+
+
+@pytest.mark.parametrize("k3, energy", [(0.5, 0.8), (-0.05, 1.5)])
+def test_duffing_frequency_derivatives_match_the_elliptic_closed_form(k3, energy):
+    k, m = 1.3, 0.9
+    model = duffing(k, k3, m).requires_grad_()
+    point = nnm_at_energy(model, mode=1, energy=energy)
+    params = dict(model.named_parameters())
+    got = torch.autograd.grad(point.freq_hz, [params["nonlinearity.0.k3"], params["stiffness"], params["mass"]])
+    mpmath.mp.dps = 40
+    exact_f = duffing_frequency(k3, k, m, energy)
+    assert float(point.freq_hz.detach()) == pytest.approx(float(exact_f), rel=1e-9)
+    references = [mpmath.diff(lambda q: duffing_frequency(q, k, m, energy), k3),
+                  mpmath.diff(lambda q: duffing_frequency(k3, q, m, energy), k),
+                  mpmath.diff(lambda q: duffing_frequency(k3, k, q, energy), m)]
+    for value, reference in zip(got, references):
+        assert float(value) == pytest.approx(float(reference), rel=1e-7)
+
+
+def _twodof_frequency(energy: float, **changes: float) -> float:
+    """Frequency of the 2-DOF's in-phase NNM at ``energy`` after changing parameters (no graph)."""
+    model = load_model(example_path("twodof"))
+    with torch.no_grad():
+        for name, delta in changes.items():
+            if name == "k3":
+                model.get_parameter("nonlinearity.0.k3").add_(delta)
+            elif name == "coupling":  # K[0,1] = K[1,0] changed together
+                model.stiffness[0, 1] += delta
+                model.stiffness[1, 0] += delta
+            elif name == "mass2":
+                model.mass[1, 1] += delta
+        return float(nnm_at_energy(model, mode=1, energy=energy).freq_hz)
+
+
+def _richardson(energy: float, name: str, h: float) -> float:
+    """Central difference with step ``h`` and ``2 h`` combined to fourth order."""
+    d1 = (_twodof_frequency(energy, **{name: h}) - _twodof_frequency(energy, **{name: -h})) / (2 * h)
+    d2 = (_twodof_frequency(energy, **{name: 2 * h}) - _twodof_frequency(energy, **{name: -2 * h})) / (4 * h)
+    return (4 * d1 - d2) / 3
+
+
+def test_twodof_frequency_derivatives_match_finite_differences_of_re_continuations():
+    energy = 0.3
+    model = load_model(example_path("twodof")).requires_grad_()
+    point = nnm_at_energy(model, mode=1, energy=energy)
+    k3, stiffness, mass = (model.get_parameter(n) for n in ("nonlinearity.0.k3", "stiffness", "mass"))
+    d_k3, d_stiffness, d_mass = torch.autograd.grad(point.freq_hz, [k3, stiffness, mass])
+    assert float(d_k3) == pytest.approx(_richardson(energy, "k3", 0.02), rel=1e-6)
+    assert float(d_stiffness[0, 1] + d_stiffness[1, 0]) == pytest.approx(_richardson(energy, "coupling", 0.01),
+                                                                         rel=1e-6)
+    assert float(d_mass[1, 1]) == pytest.approx(_richardson(energy, "mass2", 0.01), rel=1e-6)
+
+
+def test_a_loss_backpropagates_into_the_parameters_grad():
+    model = duffing(1.0, 0.5)
+    k3 = model.get_parameter("nonlinearity.0.k3").requires_grad_()
+    point = nnm_at_energy(model, mode=1, energy=0.8)
+    target = 0.19
+    loss = (point.freq_hz - target) ** 2
+    loss.backward()
+    mpmath.mp.dps = 40
+    slope = float(mpmath.diff(lambda q: duffing_frequency(q, 1.0, 1.0, 0.8), 0.5))
+    assert float(k3.grad) == pytest.approx(2 * (float(point.freq_hz.detach()) - target) * slope, rel=1e-7)
+    assert model.stiffness.grad is None  # frozen parameters take no gradient
+
+
+def test_no_graph_under_no_grad_or_without_selected_parameters():
+    model = duffing(1.0, 0.5).requires_grad_()
+    with torch.no_grad():
+        assert not nnm_at_energy(model, mode=1, energy=0.5).freq_hz.requires_grad
+    assert not nnm_at_energy(duffing(1.0, 0.5), mode=1, energy=0.5).freq_hz.requires_grad
+
+
+def test_parameters_that_the_nnm_does_not_have_are_refused_by_name():
+    model = StructuralModel(torch.eye(2, dtype=F64), torch.tensor([[2.0, -1.0], [-1.0, 2.0]], dtype=F64),
+                            [ELEMENT_TYPES["cubic_spring"](2, [0], 0.5),
+                             ELEMENT_TYPES["nonlinear_damper"](2, [1], 0.1, 2.0)])
+    names = [n for n, _ in model.named_parameters()]
+    assert names == ["mass", "stiffness", "nonlinearity.0.k3", "nonlinearity.1.c", "nonlinearity.1.exponent"]
+    with pytest.raises(SensitivityError, match="nonlinearity.1.c.*dissipative"):
+        nnm_at_energy(model, mode=1, energy=0.1, parameters=["nonlinearity.1.c"])
+    with pytest.raises(SensitivityError, match="'k3' is not a parameter.*nonlinearity.0.k3"):
+        nnm_at_energy(model, mode=1, energy=0.1, parameters=["k3"])
+    with pytest.raises(SensitivityError, match="'nonlinearity.0.k3' is frozen.*requires_grad_"):
+        nnm_at_energy(model, mode=1, energy=0.1, parameters=["nonlinearity.0.k3"])
+    with pytest.raises(ValueError, match="energy must be > 0"):
+        nnm_at_energy(model, mode=1, energy=-1.0)
+
+
+def test_an_in_place_change_of_a_parameter_reaches_the_solver():
+    model = duffing(1.0, 0.5)
+    before = float(nnm_at_energy(model, mode=1, energy=0.8).freq_hz)
+    with torch.no_grad():
+        model.stiffness.mul_(2.0)
+        model.get_parameter("nonlinearity.0.k3").mul_(2.0)
+    after = float(nnm_at_energy(model, mode=1, energy=0.8).freq_hz)
+    mpmath.mp.dps = 30
+    assert after == pytest.approx(float(duffing_frequency(1.0, 2.0, 1.0, 0.8)), rel=1e-9)
+    assert not math.isclose(before, after, rel_tol=1e-3)
+
+
+DUFFING_TOML = """
+[model]
+name = "duffing"
+mass = [[0.9]]
+stiffness = [[1.3]]
+dofs = ["1:1"]
+
+[[nonlinearity]]
+type = "cubic_spring"
+dofs = ["1:1"]
+k3 = 0.5
+"""
+
+
+def test_branch_columns_hold_the_frequency_derivative_of_every_point(tmp_path):
+    """``backbone --sensitivities k3``: every row's ``dfreq_d_nonlinearity.0.k3`` against the closed form
+    at that row's energy; a resume that asks for other columns is refused, nothing is lost."""
+    model_file = tmp_path / "duffing.toml"
+    model_file.write_text(DUFFING_TOML)
+    out = tmp_path / "branch"
+    command = [sys.executable, "-m", "torchnnm.cli", "backbone", str(model_file), "--mode", "1", "--energy-max",
+               "1.0", "--out", str(out), "--quiet", "--no-detection"]
+    done = subprocess.run(command + ["--sensitivities", "k3"], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    with open(out / "branch.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) >= 5 and float(rows[-1]["energy"]) == pytest.approx(1.0, rel=1e-6)
+    mpmath.mp.dps = 40
+    for row in rows:
+        energy = float(row["energy"])
+        exact = mpmath.diff(lambda q: duffing_frequency(q, 1.3, 0.9, energy), 0.5)
+        assert float(row["dfreq_d_nonlinearity.0.k3"]) == pytest.approx(float(exact), rel=1e-7)
+    before = (out / "branch.csv").read_bytes()
+    again = subprocess.run(command[:8] + ["2.0"] + command[9:] + ["--resume"], capture_output=True, text=True,
+                           timeout=600)
+    assert again.returncode != 0 and "sensitivities=['nonlinearity.0.k3']" in again.stderr
+    assert (out / "branch.csv").read_bytes() == before
+    for names, message in (("stiffness", "'stiffness' is a matrix"), ("gap", "'gap' is not a parameter")):
+        bad = subprocess.run([sys.executable, "-m", "torchnnm.cli", "backbone", "twodof", "--mode", "1",
+                              "--energy-max", "0.1", "--out", str(tmp_path / "bad"), "--sensitivities", names],
+                             capture_output=True, text=True, timeout=600)
+        assert bad.returncode != 0 and message in bad.stderr and "Traceback" not in bad.stderr
+        assert not (tmp_path / "bad").exists()
+
+
+def test_forward_and_reverse_modes_agree_on_a_clearance_and_a_cubic():
+    """Scalar element parameters go through forward-mode tangents of ``fixed_dopri8``'s map; with a
+    matrix among the parameters the reverse pass runs instead: both, and finite differences of
+    re-continuations for the gap, must give the same derivatives."""
+    def build() -> StructuralModel:
+        return StructuralModel(torch.eye(2, dtype=F64), torch.tensor([[2.0, -1.0], [-1.0, 2.0]], dtype=F64),
+                               [ELEMENT_TYPES["clearance_spring"](2, [0], 0.3, 4.0, 0.05),
+                                ELEMENT_TYPES["cubic_spring"](2, [0, 1], 0.2)])
+
+    names = ["nonlinearity.0.gap", "nonlinearity.0.stiffness", "nonlinearity.1.k3"]
+    energy = 0.4
+    forward_model = build().requires_grad_()
+    point = nnm_at_energy(forward_model, mode=1, energy=energy, parameters=names, energy_start=0.02)
+    forward = torch.autograd.grad(point.freq_hz, [forward_model.get_parameter(n) for n in names])
+    reverse_model = build().requires_grad_()
+    point = nnm_at_energy(reverse_model, mode=1, energy=energy, parameters=names + ["mass"], energy_start=0.02)
+    reverse = torch.autograd.grad(point.freq_hz, [reverse_model.get_parameter(n) for n in names])
+    for f, r in zip(forward, reverse):
+        assert float(f) == pytest.approx(float(r), rel=1e-7)
+    assert abs(float(forward[0])) > 1e-3  # the contact is reached: the gap matters
+
+    def frequency(delta: float) -> float:
+        model = build()
+        with torch.no_grad():
+            model.get_parameter("nonlinearity.0.gap").add_(delta)
+            return float(nnm_at_energy(model, mode=1, energy=energy, energy_start=0.02).freq_hz)
+
+    h = 2e-3
+    d1 = (frequency(h) - frequency(-h)) / (2 * h)
+    d2 = (frequency(2 * h) - frequency(-2 * h)) / (4 * h)
+    assert float(forward[0]) == pytest.approx((4 * d1 - d2) / 3, rel=1e-5)
