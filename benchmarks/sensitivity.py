@@ -3,7 +3,9 @@
     python benchmarks/sensitivity.py [--repeats 3]
 
 For each problem: the NNM at one energy with ``nnm_at_energy``, then the derivative of its
-frequency with respect to every cubic coefficient by ``torch.autograd.grad``. Printed: the
+frequency with respect to every cubic coefficient by ``torch.autograd.grad``, once with the
+cubic coefficients alone (forward-mode parameter tangents of ``fixed_dopri8``) and once with the
+stiffness matrix as well (the reverse pass through a differentiable orbit). Printed: the
 derivative, a Richardson-extrapolated central difference of two full re-continuations per step
 (steps ``h`` and ``2 h``), their relative difference, and the backward pass's cost against one
 shooting iteration (one period with the monodromy, ``ShootingProblem.evaluate``) at the same
@@ -49,17 +51,18 @@ def _richardson(path: Path, mode: int, energy: float, name: str, h: float) -> fl
     return (4 * d1 - d2) / 3
 
 
-def measure(label: str, path: Path, mode: int, energy: float, repeats: int) -> None:
+def measure(label: str, path: Path, mode: int, energy: float, repeats: int, *, with_stiffness: bool = False) -> None:
+    """With ``with_stiffness`` the stiffness matrix is differentiated too, which takes the reverse pass."""
     model = load_model(path)
     names = [n for n, _ in model.named_parameters() if n.endswith(".k3")]
-    for name in names:
+    for name in names + (["stiffness"] if with_stiffness else []):
         model.get_parameter(name).requires_grad_()
     integrator = make_integrator(DEFAULT_INTEGRATOR)
     backward, shooting, gradients = [], [], None
     for _ in range(repeats):
         point = nnm_at_energy(model, mode=mode, energy=energy, integrator=integrator)
         began = time.perf_counter()
-        gradients = torch.autograd.grad(point.freq_hz, [model.get_parameter(n) for n in names])
+        gradients = torch.autograd.grad(point.freq_hz, [model.get_parameter(n) for n in names])  # graph freed here
         backward.append(time.perf_counter() - began)
         frozen = load_model(path)
         problem = ShootingProblem(Flow(frozen, integrator), VelocityPhase(point.phase_dof, frozen.n_dofs))
@@ -67,7 +70,8 @@ def measure(label: str, path: Path, mode: int, energy: float, repeats: int) -> N
         problem.evaluate(point.z0.detach(), float(point.period.detach()))
         shooting.append(time.perf_counter() - began)
     t_backward, t_shooting = statistics.median(backward), statistics.median(shooting)
-    print(f"{label}: f = {float(point.freq_hz.detach()):.9f} Hz at {energy:g} J; backward {t_backward:.3f} s, "
+    mode_name = "reverse pass (k3 and the stiffness matrix)" if with_stiffness else "forward-mode tangents (k3)"
+    print(f"{label}, {mode_name}: f = {float(point.freq_hz.detach()):.9f} Hz at {energy:g} J; backward {t_backward:.3f} s, "
           f"one shooting iteration {t_shooting:.3f} s: {t_backward / t_shooting:.1f} shooting iterations")
     for name, gradient in zip(names, gradients):
         value = float(model.get_parameter(name).detach())
@@ -81,9 +85,11 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    measure("twodof S11+", example_path("twodof"), 1, 0.3, args.repeats)
     with tempfile.TemporaryDirectory() as folder:
-        measure("chain mode 2", chain_model_file(Path(folder)), 2, 2.0, args.repeats)
+        for with_stiffness in (False, True):
+            measure("twodof S11+", example_path("twodof"), 1, 0.3, args.repeats, with_stiffness=with_stiffness)
+            measure("chain mode 2", chain_model_file(Path(folder)), 2, 2.0, args.repeats,
+                    with_stiffness=with_stiffness)
 
 
 if __name__ == "__main__":
