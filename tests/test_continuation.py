@@ -388,3 +388,32 @@ def test_branch_ends_on_energy_max_with_the_duffing_orbit_there(duffing_model):
     assert last.energy == pytest.approx(1.0, rel=1e-8) and points[-2].energy < 1.0
     amplitude = math.sqrt(math.sqrt(1.0 + 4.0) - 1.0)  # a^2 / 2 + a^4 / 4 = 1
     assert abs(last.period - duffing_period(amplitude)) / duffing_period(amplitude) < 1e-9
+
+
+def test_default_start_on_a_regularised_clearance_is_set_by_its_nonlinearity_not_by_round_off():
+    """A smooth clearance ``k (r(d - g) - r(-d - g))``, ``r(u) = (u + sqrt(u^2 + eps^2)) / 2``, carries the
+    linear stiffness ``k (1 - g / sqrt(g^2 + eps^2))`` at rest (here 0.054 N/m): the start must be
+    where the force beyond that linear part is 1e-4 of the linear one (numpy closed form below), not
+    at round-off amplitudes (it was 4e-16 with a negative energy)."""
+    import numpy as np
+
+    from torchnnm.continuation import linear_mode_start
+    from torchnnm.continuation.start import NONLINEARITY_RATIO
+    from torchnnm.elements import ELEMENT_TYPES
+    from torchnnm.model import StructuralModel
+
+    gap, k, eps = 0.3, 4.0, 0.05
+    model = StructuralModel(torch.eye(2, dtype=torch.float64), torch.tensor([[2.0, -1.0], [-1.0, 2.0]],
+                                                                            dtype=torch.float64),
+                            [ELEMENT_TYPES["clearance_spring"](2, [0], gap, k, eps)])
+    start = linear_mode_start(model, 1)
+    amplitude = float(start.z0[0])  # DOF 0 of the unit-mass in-phase mode (1, 1) / sqrt(2)
+
+    def ramp(u):
+        return 0.5 * (u + np.sqrt(u * u + eps * eps))
+
+    leak = k * (0.5 - 0.5 * gap / np.sqrt(gap * gap + eps * eps)) * 2.0  # d/dd of the force at rest
+    beyond = k * (ramp(amplitude - gap) - ramp(-amplitude - gap)) - leak * amplitude
+    linear = np.linalg.norm(np.array([[2.0, -1.0], [-1.0, 2.0]]) @ [amplitude, amplitude])
+    assert start.energy > 0 and amplitude > 1e-3
+    assert abs(beyond) / linear == pytest.approx(NONLINEARITY_RATIO, rel=1e-6)

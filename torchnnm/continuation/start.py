@@ -88,18 +88,33 @@ def _check_touched(model: StructuralModel, shape: torch.Tensor, mode: int, omega
 
 
 def _amplitude_for_ratio(model: StructuralModel, shape: torch.Tensor, ratio: float) -> float:
-    """Modal amplitude where ``|f_nl(a phi)| = ratio * |K a phi|`` (bisection in log a)."""
+    """Modal amplitude where ``|f_nl(a phi) - a f_nl'(0) phi| = ratio * |K a phi|`` (bisection in log a).
+
+    The elements' stiffness at rest ``f_nl'(0) phi`` is taken out: a smoothed law (a clearance's
+    regularised ramp) can hold a small linear part there, which is no nonlinearity and would put
+    the ratio above ``ratio`` at every amplitude (a start at round-off amplitudes).
+    """
     zero = torch.zeros_like(shape)
     linear = (model.stiffness @ shape).norm()
+    with torch.enable_grad():
+        t = torch.zeros((), dtype=shape.dtype, requires_grad=True)
+        force = model.nonlinear_force(t * shape.detach(), zero)
+        rest_rows = [torch.autograd.grad(f, t, retain_graph=True, allow_unused=True)[0] for f in force]
+    at_rest = torch.stack([torch.zeros((), dtype=shape.dtype) if r is None else r.detach() for r in rest_rows])
 
     def force_ratio(amplitude: float) -> float:
         with torch.no_grad():
-            nonlinear = model.nonlinear_force(amplitude * shape, zero).norm()
+            nonlinear = (model.nonlinear_force(amplitude * shape, zero) - amplitude * at_rest).norm()
         return float(nonlinear / (amplitude * linear))
 
     if not len(model.elements) or force_ratio(1.0) == 0.0:
         return math.sqrt(2.0) / float(torch.sqrt(shape @ model.stiffness @ shape))
-    low, high = -30.0, 30.0
+    # The crossing is looked for from the top: at tiny amplitudes a law evaluated as a difference of
+    # two large terms (a regularised ramp) is round-off, and its ratio climbs again going down.
+    decades = list(range(-30, 31))
+    below = [force_ratio(10.0**k) < ratio for k in decades]
+    crossings = [k for k, now, above in zip(decades, below, below[1:]) if now and not above]
+    low, high = (float(crossings[-1]), crossings[-1] + 1.0) if crossings else (-30.0, 30.0)
     for _ in range(200):
         middle = 0.5 * (low + high)
         if force_ratio(10.0**middle) < ratio:
