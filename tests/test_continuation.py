@@ -18,11 +18,13 @@ from torchnnm.continuation import (
     StopConfig,
     linear_mode_start,
 )
+from torchnnm.elements import ELEMENT_TYPES
 from torchnnm.events import DetectionConfig
 from torchnnm.examples import example_path
 from torchnnm.flow import Flow
 from torchnnm.integrators import FixedStepDopri8Integrator, TorchdiffeqIntegrator
 from torchnnm.io import load_model
+from torchnnm.model import StructuralModel
 from torchnnm.newton import NewtonConfig
 from torchnnm.shooting import ShootingProblem, VelocityPhase
 
@@ -395,12 +397,7 @@ def test_default_start_on_a_regularised_clearance_is_set_by_its_nonlinearity_not
     linear stiffness ``k (1 - g / sqrt(g^2 + eps^2))`` at rest (here 0.054 N/m): the start must be
     where the force beyond that linear part is 1e-4 of the linear one (numpy closed form below), not
     at round-off amplitudes (it was 4e-16 with a negative energy)."""
-    import numpy as np
-
-    from torchnnm.continuation import linear_mode_start
     from torchnnm.continuation.start import NONLINEARITY_RATIO
-    from torchnnm.elements import ELEMENT_TYPES
-    from torchnnm.model import StructuralModel
 
     gap, k, eps = 0.3, 4.0, 0.05
     model = StructuralModel(torch.eye(2, dtype=torch.float64), torch.tensor([[2.0, -1.0], [-1.0, 2.0]],
@@ -417,3 +414,25 @@ def test_default_start_on_a_regularised_clearance_is_set_by_its_nonlinearity_not
     linear = np.linalg.norm(np.array([[2.0, -1.0], [-1.0, 2.0]]) @ [amplitude, amplitude])
     assert start.energy > 0 and amplitude > 1e-3
     assert abs(beyond) / linear == pytest.approx(NONLINEARITY_RATIO, rel=1e-6)
+
+
+def test_a_branch_that_nears_a_homoclinic_orbit_stops_with_that_reason():
+    """``x'' + x - x^3 = 0``: the NNM family ends at the separatrix through the saddles ``x = +-1``
+    (``E = 1/4``), where the period is unbounded. The branch must stop there with the reason (it used
+    to crawl for 72 points and 123 s until its step fell below ds_min), and its last point must be
+    right: the exact frequency at that energy from Jacobi's ``cn`` with a negative parameter."""
+    import mpmath
+
+    model = StructuralModel(torch.eye(1, dtype=F64), torch.eye(1, dtype=F64), [ELEMENT_TYPES["cubic_spring"](1, [0], -1.0)])
+    start = linear_mode_start(model, 1)
+    problem = ShootingProblem(Flow(model, FixedStepDopri8Integrator()), VelocityPhase(start.phase_dof, 1))
+    continuation = Continuation(problem, start.z0, start.period, ContinuationConfig())
+    points = list(continuation)
+    assert "homoclinic" in continuation.stop_reason and len(points) < 100
+    last = points[-1]
+    assert 0.25 - 1e-5 < last.energy < 0.25 and last.saddle_proximity < 1e-3
+    mpmath.mp.dps = 30
+    a2 = 1 - mpmath.sqrt(1 - 4 * mpmath.mpf(last.energy))  # E = A^2 / 2 - A^4 / 4
+    omega = mpmath.sqrt(1 - a2)
+    exact = omega / (4 * mpmath.ellipk(-a2 / (2 * (1 - a2))))
+    assert last.freq_hz == pytest.approx(float(exact), rel=1e-8)

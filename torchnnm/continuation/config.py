@@ -47,13 +47,22 @@ class StepSizeConfig:
 
 @dataclass(frozen=True)
 class StopConfig:
-    """When a branch ends: after the first point beyond a bound, or after ``max_points`` points."""
+    """When a branch ends: after the first point beyond a bound, or after ``max_points`` points.
+
+    saddle_proximity : end the branch at an orbit that passes this close to an equilibrium of the
+        potential other than rest: at one of its sampled instants both the kinetic energy (as a
+        share of the total) and the restoring force ``|K x + f_nl(x)|`` (as a share of ``|K x|``)
+        are below it. Such an orbit lingers near a saddle; its period grows without bound as the
+        family nears a homoclinic orbit, where shooting cannot follow (the steps shrink until they
+        stall). ``0`` disables the check.
+    """
 
     energy_max: float = math.inf
     energy_min: float = 0.0
     freq_min_hz: float = 0.0
     freq_max_hz: float = math.inf
     max_points: int = 500
+    saddle_proximity: float = 1e-3
 
     def __post_init__(self) -> None:
         if not 0 <= self.energy_min < self.energy_max:
@@ -66,6 +75,8 @@ class StopConfig:
             )
         if self.max_points < 1:
             raise ValueError(f"max_points must be >= 1, got {self.max_points}")
+        if not 0 <= self.saddle_proximity < 1:
+            raise ValueError(f"saddle_proximity must be in [0, 1), got {self.saddle_proximity}")
 
 
 @dataclass(frozen=True)

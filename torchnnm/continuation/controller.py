@@ -48,6 +48,8 @@ class BranchPoint:
     rejected_steps : failed tries before this point was accepted
     floquet : non-trivial multipliers and stability (``None`` when detection is disabled)
     events : special points located between the previous point and this one
+    saddle_proximity : over the orbit's sampled instants, the smallest of ``max(kinetic share,
+        restoring force / linear force)`` (see :class:`~torchnnm.continuation.config.StopConfig`)
     """
 
     index: int
@@ -66,6 +68,7 @@ class BranchPoint:
     rejected_steps: int
     floquet: FloquetResult | None = None
     events: tuple[Event, ...] = ()
+    saddle_proximity: float | None = None
 
     @property
     def stable(self) -> bool | None:
@@ -110,6 +113,18 @@ def predict(y: torch.Tensor, tangent: torch.Tensor, curvature: torch.Tensor | No
     if float(bend.norm()) > 0.5 * length:
         return guess
     return guess + bend
+
+
+def saddle_proximity(model: StructuralModel, states: torch.Tensor, energy: float) -> float:
+    """Smallest ``max(kinetic energy / energy, |K x + f_nl(x)| / |K x|)`` over the rows of ``states``
+    ``(k, 2n)``: near 0 only where the motion passes close to an equilibrium other than rest."""
+    with torch.no_grad():
+        x, v = states.split(model.n_dofs, dim=-1)
+        kinetic = 0.5 * ((v @ model.mass) * v).sum(-1) / energy
+        linear = x @ model.stiffness
+        restoring = (linear + model.nonlinear_force(x, torch.zeros_like(v))).norm(dim=-1)
+        share = restoring / linear.norm(dim=-1).clamp_min(torch.finfo(states.dtype).tiny)
+        return float(torch.maximum(kinetic.abs(), share).min())
 
 
 def harmonic_fractions(max_harmonic: int) -> tuple[float, ...]:
@@ -486,6 +501,7 @@ class Continuation:
             n_rhs_evals=spent,
             rejected_steps=rejected,
             floquet=floquet,
+            saddle_proximity=saddle_proximity(self.problem.model, evaluation.flow.samples, energy),
         )
 
     def _harmonic(self, evaluation: ShootingEvaluation) -> int:
@@ -512,6 +528,10 @@ class Continuation:
             return f"frequency {point.freq_hz:.6g} Hz left [{stop.freq_min_hz:g}, {stop.freq_max_hz:g}] Hz"
         if point.index + 1 >= stop.max_points:
             return f"max_points={stop.max_points} reached"
+        if point.saddle_proximity is not None and point.saddle_proximity < stop.saddle_proximity:
+            return (f"the orbit passes within {point.saddle_proximity:.2g} (< saddle_proximity="
+                    f"{stop.saddle_proximity:g}) of an equilibrium of the potential: the branch nears a homoclinic "
+                    f"orbit, whose period is unbounded (period {point.period:.6g} s here)")
         return None
 
 
