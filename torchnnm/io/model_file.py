@@ -4,7 +4,8 @@ Example::
 
     [model]
     name = "twodof"
-    mass = [[1.0, 0.0], [0.0, 1.0]]      # inline array, or "M.mtx" / "M.npz" relative to this file
+    mass = [[1.0, 0.0], [0.0, 1.0]]      # inline array, "M.mtx" / "M.npz" relative to this file, or a
+                                         # NASTRAN matrix "model.op4:MAA" / "model.pch:MAAX" (io.nastran_matrices)
     stiffness = [[2.0, -1.0], [-1.0, 2.0]]
     dofs = ["1:1", "2:1"]                # optional labels "node:component"
     [[nonlinearity]]
@@ -28,6 +29,7 @@ import scipy.linalg
 from ..elements import ELEMENT_TYPES, AbstractElement, ElementSpecError
 from ..model import ModelError, StructuralModel
 from .matrices import MatrixReadError, read_matrix
+from .nastran_matrices import read_nastran_matrix, split_reference
 
 _MODEL_KEYS = {"name", "mass", "stiffness", "dofs"}
 _DAMPING_KEYS = {"rayleigh", "modal"}
@@ -68,9 +70,10 @@ def load_model(path: str | Path) -> StructuralModel:
     unknown = sorted(set(table) - _MODEL_KEYS)
     if unknown:
         raise ModelFileError(path, f"[model].{unknown[0]}", f"unknown key; allowed: {sorted(_MODEL_KEYS)}")
-    mass = _matrix(path, table, "mass")
-    stiffness = _matrix(path, table, "stiffness")
-    labels = _labels(path, table, mass.shape[0])
+    mass, mass_labels = _matrix(path, table, "mass")
+    stiffness, stiffness_labels = _matrix(path, table, "stiffness")
+    stiffness = _on_dofs_of(path, stiffness, stiffness_labels, mass_labels)
+    labels = _labels(path, table, mass.shape[0], mass_labels or stiffness_labels)
     elements = read_elements(path, document.get("nonlinearity", []), labels)
     name = str(table.get("name", path.stem))
     damping = _damping(path, document.get("damping"), mass, stiffness)
@@ -83,24 +86,45 @@ def load_model(path: str | Path) -> StructuralModel:
         raise ModelFileError(path, f"[model].{key}", str(err)) from None
 
 
-def _matrix(path: Path, table: dict[str, Any], key: str) -> np.ndarray:
+def _matrix(path: Path, table: dict[str, Any], key: str) -> tuple[np.ndarray, list[str] | None]:
+    """The matrix of ``[model].key`` and, for a NASTRAN DMIG, its DOF labels (else ``None``)."""
     if key not in table:
-        raise ModelFileError(path, f"[model].{key}", "missing; give an inline array or a .mtx/.npz path")
+        raise ModelFileError(path, f"[model].{key}", "missing; give an inline array, a .mtx/.npz path or a "
+                                                     "NASTRAN matrix such as \"model.op4:KAA\"")
+    value, labels = table[key], None
+    reference = split_reference(value) if isinstance(value, str) else None
     try:
-        matrix = read_matrix(table[key], path.parent)
+        if reference is not None:
+            matrix, labels = read_nastran_matrix(path.parent / reference[0], reference[1])
+        else:
+            matrix = read_matrix(value, path.parent)
     except MatrixReadError as err:
         raise ModelFileError(path, f"[model].{key}", str(err)) from None
     if matrix.ndim != 2 or matrix.shape[0] != matrix.shape[1]:
         raise ModelFileError(path, f"[model].{key}", f"must be square, got shape {matrix.shape}")
     if not np.isfinite(matrix).all():
         raise ModelFileError(path, f"[model].{key}", "contains NaN or infinite entries")
-    return matrix
+    return matrix, labels
 
 
-def _labels(path: Path, table: dict[str, Any], n: int) -> list[str]:
+def _on_dofs_of(path: Path, stiffness: np.ndarray, stiffness_labels: list[str] | None,
+                mass_labels: list[str] | None) -> np.ndarray:
+    """``stiffness`` reordered onto the mass matrix's DOFs where both come with labels (DMIG)."""
+    if stiffness_labels is None or mass_labels is None or stiffness_labels == mass_labels:
+        return stiffness
+    if set(stiffness_labels) != set(mass_labels):
+        only_k = sorted(set(stiffness_labels) - set(mass_labels))[:5]
+        only_m = sorted(set(mass_labels) - set(stiffness_labels))[:5]
+        raise ModelFileError(path, "[model].stiffness", f"its DOFs differ from the mass matrix's (only in stiffness: "
+                                                        f"{only_k}, only in mass: {only_m}); both must be on one set")
+    order = [stiffness_labels.index(label) for label in mass_labels]
+    return stiffness[np.ix_(order, order)]
+
+
+def _labels(path: Path, table: dict[str, Any], n: int, from_matrices: list[str] | None = None) -> list[str]:
     labels = table.get("dofs")
     if labels is None:
-        return [str(i) for i in range(n)]
+        return list(from_matrices) if from_matrices is not None else [str(i) for i in range(n)]
     if not isinstance(labels, list) or not all(isinstance(s, str) for s in labels):
         raise ModelFileError(path, "[model].dofs", 'must be a list of strings like "12:3"')
     if len(labels) != n:
