@@ -1,8 +1,9 @@
 """Build the full-scale airframe, Craig-Bampton reduce it and write the torchnnm model files.
 
-    python experiments/aircraft_build.py --out runs/aircraft [--mesh-density 11] [--modes 500]
+    python experiments/aircraft_build.py --out runs/aircraft [--mesh-density 11] [--modes 500] [--op4] [--bdf]
 
-Writes ``aircraft.toml``, ``K.npz``, ``M.npz``, ``reduction.json`` and ``modes.csv`` (and with
+Writes ``aircraft.toml``, ``K.npz``, ``M.npz`` (with ``--op4``: ``KAA`` / ``MAA`` in the NASTRAN OUTPUT4
+file ``aircraft.op4``), ``reduction.json`` and ``modes.csv`` (and with
 ``--bdf`` the full model as NASTRAN bulk data ``aircraft.bdf``) into ``--out``; the reduction and its accuracy check are cached in ``--cache`` (default
 ``~/.cache/torchnnm/reduction``), so a second run only rebuilds the mesh.
 """
@@ -25,6 +26,9 @@ def main() -> None:
     parser.add_argument("--modes", type=int, default=500)
     parser.add_argument("--max-hz", type=float, default=100.0)
     parser.add_argument("--bdf", action="store_true", help="also write NASTRAN bulk data aircraft.bdf")
+    parser.add_argument("--op4", action="store_true",
+                        help="write the reduced matrices as KAA / MAA in the NASTRAN OUTPUT4 file aircraft.op4 "
+                             "(pyyeti) instead of K.npz / M.npz")
     parser.add_argument("--cache", type=Path, default=Path.home() / ".cache" / "torchnnm" / "reduction")
     args = parser.parse_args()
     began = time.perf_counter()
@@ -40,7 +44,7 @@ def main() -> None:
     accuracy = check_accuracy(reduction, fe_model.stiffness, fe_model.mass, max_hz=args.max_hz,
                               cache_dir=args.cache)
     print(f"accuracy check in {time.perf_counter() - began:.1f} s: {accuracy.summary()}")
-    path = write_model_files(args.out, fe_model, reduction, accuracy)
+    path = write_model_files(args.out, fe_model, reduction, accuracy, matrix_format="op4" if args.op4 else "npz")
     print(f"wrote {path}")
     if args.bdf:
         print(f"wrote {write_bulk_data(fe_model, args.out / 'aircraft.bdf')}")

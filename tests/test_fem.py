@@ -137,29 +137,18 @@ def test_invalid_config_names_the_field():
         AircraftConfig(fuel_mass=-1.0)
 
 
-def _read_large_field(path):
-    """Minimal reader of the large-field cards written by write_bulk_data: name -> list of fields."""
-    cards, current = [], None
-    for line in path.read_text().splitlines():
-        if line.startswith("*"):
-            current[1].extend(line[8 + 16 * k: 24 + 16 * k].strip() for k in range(4))
-        elif line[:8].rstrip().endswith("*"):
-            current = (line[:8].rstrip()[:-1], [line[8 + 16 * k: 24 + 16 * k].strip() for k in range(4)])
-            cards.append(current)
-    return cards
-
-
 def test_nastran_bulk_data_holds_the_model_mass(airframe, tmp_path):
-    """Shell rho*t*area + bar rho*A*L + CONM2 masses, read from the file, give 1945 kg."""
+    """Shell rho*t*area + bar rho*A*L + CONM2 masses, read back from the file by an external reader
+    (pyyeti's card reader, not our writer's code), give 1945 kg; the card counts are the mesh's."""
+    bulk = pytest.importorskip("pyyeti.nastran.bulk", reason="reading NASTRAN cards back needs pyyeti "
+                                                             "(pip install 'torchnnm[nastran]')")
     from torchnnm.fem.nastran import write_bulk_data
 
     path = write_bulk_data(airframe, tmp_path / "aircraft.bdf")
     text = path.read_text()
     assert text.splitlines()[1] == "BEGIN BULK" and text.rstrip().endswith("ENDDATA")
-    cards = _read_large_field(path)
-    by_name: dict[str, list] = {}
-    for name, fields in cards:
-        by_name.setdefault(name, []).append(fields)
+    by_name = {name: bulk.rdcards(str(path), name, return_var="list")
+               for name in ("GRID", "CQUAD4", "CBAR", "CBUSH", "CORD2R", "MAT1", "PSHELL", "PBAR", "CONM2")}
     mesh = airframe.mesh
     assert len(by_name["GRID"]) == mesh.n_nodes
     assert len(by_name["CQUAD4"]) == len(mesh.quads) and len(by_name["CBAR"]) == len(mesh.beams)

@@ -107,6 +107,19 @@ def test_second_run_reads_the_cache(reduced_airframe):
     assert not other.from_cache  # a different input is a different key
 
 
+def test_an_op4_export_reads_back_through_the_model_file_with_the_same_frequencies(reduced_airframe, tmp_path):
+    """``aircraft_build.py --op4``: KAA / MAA written by pyyeti, read by the model file's NASTRAN path."""
+    pytest.importorskip("pyyeti", reason="OP4 export needs pyyeti: pip install 'torchnnm[nastran]'")
+    airframe, _, result, accuracy, _, _ = reduced_airframe
+    from_npz = load_model(write_model_files(tmp_path / "npz", airframe, result, accuracy))
+    from_op4 = load_model(write_model_files(tmp_path / "op4", airframe, result, accuracy, matrix_format="op4"))
+    assert 'mass = "aircraft.op4:MAA"' in (tmp_path / "op4" / "aircraft.toml").read_text()
+    np.testing.assert_array_equal(from_op4.stiffness.detach().numpy(), result.stiffness)
+    np.testing.assert_array_equal(from_op4.mass.detach().numpy(), result.mass)
+    assert from_op4.dof_labels == from_npz.dof_labels
+    np.testing.assert_allclose(from_op4.linear_modes().freq_hz, from_npz.linear_modes().freq_hz, rtol=1e-10)
+
+
 def test_exported_model_file_loads_with_the_tank_springs(reduced_airframe, tmp_path):
     airframe, _, result, accuracy, _, _ = reduced_airframe
     path = write_model_files(tmp_path, airframe, result, accuracy)

@@ -1,6 +1,7 @@
 """NASTRAN bulk data of a generated airframe, written as plain text (large-field format).
 
-pyNastran pins ``numpy < 2``, so it is not a dependency; the cards are written directly:
+pyNastran pins ``numpy < 2``, so it is not a dependency; the cards are written directly (and read
+back in the tests by pyyeti's card reader, an independent parser):
 ``GRID``, ``MAT1``, ``PSHELL``/``CQUAD4`` (shells, equivalent stiffened-skin plates),
 ``PBAR``/``CBAR`` (beams), ``CORD2R`` + ``PBUSH``/``CBUSH`` (coincident-node springs: tank
 connections and control-surface hinges, in the spring's own axes), ``CELAS2`` (landing gear to
