@@ -189,3 +189,29 @@ def test_mixed_element_classes_are_evaluated_per_class():
     reference = TorchdiffeqIntegrator(rtol=1e-11, atol=1e-11).propagate(mixed, z0, period)
     error = (split.states[-1] - reference.states[-1]).abs().max().item()
     assert error < 2e-5 * reference.states[-1].abs().max().item()
+
+
+@pytest.mark.parametrize("cutoff_hz", [None, 0.5])
+def test_parameter_tangents_are_the_derivative_of_the_discrete_map(orbit, cutoff_hz):
+    """``parameter_tangents`` against central differences of the same map with each cubic
+    coefficient changed (steps h and h/2, Richardson; mode 3, 1.0 Hz, is condensed at a 0.5 Hz
+    cutoff). Measured: 1e-11 (relative spring), 5e-8 / 2e-7 (the grounded spring on the stiff DOF,
+    whose derivative is 1e-5 of the state: the differences' round-off)."""
+    z0, period, _ = orbit
+
+    def build(deltas=(0.0, 0.0)) -> StructuralModel:
+        mass = torch.diag(torch.tensor([1.0, 2.0, 1.5], dtype=F64))
+        stiffness = torch.tensor([[3.0, -1.0, 0.0], [-1.0, 2.5, -1.2], [0.0, -1.2, 40.0]], dtype=F64)
+        return StructuralModel(mass, stiffness, [CubicSpring(3, [0, 1], 2.0 + deltas[0]),
+                                                 CubicSpring(3, [2], -0.5 + deltas[1])])
+
+    integrator = ModalSplittingIntegrator(steps_per_period=256, cutoff_hz=cutoff_hz)
+    got = integrator.parameter_tangents(build(), z0, period, [(0, "k3"), (1, "k3")])
+    def central(unit: tuple[float, float], h: float) -> torch.Tensor:
+        plus = integrator.propagate(build(tuple(h * u for u in unit)), z0, period).states[-1]
+        minus = integrator.propagate(build(tuple(-h * u for u in unit)), z0, period).states[-1]
+        return (plus - minus) / (2 * h)
+
+    for row, unit in enumerate(((1.0, 0.0), (0.0, 1.0))):
+        expected = (4 * central(unit, 5e-4) - central(unit, 1e-3)) / 3
+        assert (got[row] - expected).abs().max() <= 1e-6 * expected.abs().max()

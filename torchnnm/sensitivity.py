@@ -164,8 +164,8 @@ def _element_attributes(model: StructuralModel, parameters: Sequence[torch.Tenso
 class _Linearisation:
     """What the backward pass needs at a converged point: ``J``, the model and the orbit.
 
-    ``J = [[Phi - I, g(z0)], [dh/dz0, 0], [dE/dz0, 0]]`` with the monodromy ``Phi`` of the converged
-    point. ``dR/dp`` comes, for scalar parameters of connection elements and an integrator that
+    ``J = [[Phi - I, dz(T)/dT], [dh/dz0, 0], [dE/dz0, 0]]`` with the monodromy ``Phi`` of the
+    converged point and the integrator's own ``dz(T)/dT`` (``g(z0)`` without an integrator). ``dR/dp`` comes, for scalar parameters of connection elements and an integrator that
     offers it (``parameter_tangents``), from forward-mode tangents of its own discrete map (about
     one tangent pass of a row per parameter); otherwise from one reverse pass through a
     differentiable Dormand-Prince 8 orbit at the integrator's step count or a converged one.
@@ -178,7 +178,11 @@ class _Linearisation:
         self.integrator = integrator
         size = z0.shape[0]
         with torch.no_grad():
-            velocity = model.vector_field(z0)
+            if integrator is not None:  # dz(T)/dT of the integrator's own map (a splitting's differs from g);
+                # a copy, so that the branch's integrator keeps its step memory (resumes stay bit-identical)
+                velocity = copy.deepcopy(integrator).period_derivative(_frozen(model), z0, period)
+            else:
+                velocity = model.vector_field(z0)
         _, energy_gradient = model.energy_gradient(z0)
         jacobian = torch.zeros(size + 2, size + 1, dtype=z0.dtype)
         jacobian[:size, :size] = monodromy - torch.eye(size, dtype=z0.dtype)
@@ -200,7 +204,7 @@ class _Linearisation:
         leaves = list(self.parameters.values())
         located = _element_attributes(self.model, leaves)
         offered = getattr(self.integrator, "parameter_tangents", None)
-        if located is None or offered is None or self.steps is None:
+        if located is None or offered is None:
             return None
         end_tangents = offered(_frozen(self.model), self.z0, self.period, located, self.steps)
         if end_tangents is None:

@@ -27,6 +27,7 @@ from typing import ClassVar
 
 import torch
 
+from ..elements.base import ConnectionElement
 from ..model import StructuralModel
 
 
@@ -78,10 +79,37 @@ class AbstractIntegrator(abc.ABC):
     ) -> Propagation:
         """Integrate over ``[0, period]`` [s]; see the module docstring for the contract."""
 
+    def period_derivative(self, model: StructuralModel, z0: torch.Tensor, period: float) -> torch.Tensor:
+        """``dz(T)/dT`` ``(2n,)`` of this integrator's map at ``(z0, period)``, for derivatives that
+        must be those of the discrete map (:mod:`torchnnm.sensitivity`). Default: the end velocity
+        the propagation reports, else ``g(z(T))``; an integrator whose map is far from the flow
+        overrides it."""
+        propagation = self.propagate(model, z0, period)
+        if propagation.velocity_end is not None:
+            return propagation.velocity_end
+        with torch.no_grad():
+            return model.vector_field(propagation.states[-1])
+
 
 NEWTON_TOL_PER_RTOL = 100.0
 """An integration error of ``rtol`` per step floors the periodicity residual at about this many times
 ``rtol`` (measured: torchdiffeq dopri8 at rtol 1e-10 stalls near 2.5e-9 on the 2-DOF's mode 2)."""
+
+
+def law_parameter_derivative(element: ConnectionElement, name: str, d: torch.Tensor, d_dot: torch.Tensor
+                             ) -> torch.Tensor:
+    """``d law / d p`` ``(S,)`` of ``element``'s scalar parameter ``name`` at ``S`` deformations ``d``
+    (and rates ``d_dot``), each its own: one autograd call on the parameter repeated once per
+    sample, which the elementwise laws broadcast. The element's parameter is put back afterwards."""
+    original = getattr(element, name)
+    repeated = original.detach().reshape(()).expand(d.shape[0]).clone().requires_grad_(True)
+    try:
+        setattr(element, name, repeated)
+        with torch.enable_grad():
+            (derivative,) = torch.autograd.grad(element.law(d, d_dot).sum(), repeated, allow_unused=True)
+    finally:
+        setattr(element, name, original)
+    return torch.zeros_like(repeated) if derivative is None else derivative
 
 
 def supported_newton_tol(integrator: AbstractIntegrator) -> float:

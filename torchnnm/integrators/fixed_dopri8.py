@@ -38,7 +38,15 @@ from torchdiffeq._impl.dopri8 import _DOPRI8_TABLEAU
 
 from ..elements.base import ConnectionElement
 from ..model import StructuralModel
-from .base import ESCAPE_FACTOR, AbstractIntegrator, IntegrationError, Propagation, check_fractions, state_scale
+from .base import (
+    ESCAPE_FACTOR,
+    AbstractIntegrator,
+    IntegrationError,
+    Propagation,
+    check_fractions,
+    law_parameter_derivative,
+    state_scale,
+)
 
 _ORDER = 8
 _STAGES = 13  # stage 14 of Dormand-Prince 8 is the next step's first (FSAL)
@@ -163,24 +171,12 @@ class _LowRankField:
                           ) -> torch.Tensor:
         """``dg/dp`` ``(S, P, 2n)`` at every recorded stage for scalar element parameters, given as
         ``(element, its column, attribute)``: ``dlaw/dp`` at the stage deformations times the element's
-        spread row. One autograd call per parameter on the parameter repeated once per stage (the
-        laws are elementwise in their parameters), so every stage gets its own derivative."""
+        spread row (:func:`~torchnnm.integrators.base.law_parameter_derivative`: one autograd call
+        per parameter, every stage its own derivative)."""
         d = torch.cat([r[0] for r in records])
         d_dot = torch.cat([r[1] for r in records])
-        rows = []
-        for element, column, name in parameters:
-            original = getattr(element, name)
-            repeated = original.detach().reshape(()).expand(d.shape[0]).clone().requires_grad_(True)
-            try:
-                setattr(element, name, repeated)
-                with torch.enable_grad():
-                    (derivative,) = torch.autograd.grad(element.law(d[:, column], d_dot[:, column]).sum(), repeated,
-                                                        allow_unused=True)
-            finally:
-                setattr(element, name, original)
-            if derivative is None:
-                derivative = torch.zeros_like(repeated)
-            rows.append(derivative.unsqueeze(-1) * self.spread[column])
+        rows = [law_parameter_derivative(element, name, d[:, column], d_dot[:, column]).unsqueeze(-1)
+                * self.spread[column] for element, column, name in parameters]
         return torch.stack(rows, dim=1)
 
     def stage_operators(self, records: list) -> _StageOperators:

@@ -42,7 +42,7 @@ import torch
 
 from ..elements import ConnectionElement
 from ..model import StructuralModel
-from .base import AbstractIntegrator, IntegrationError, Propagation, check_fractions
+from .base import AbstractIntegrator, IntegrationError, Propagation, check_fractions, law_parameter_derivative
 
 _FIXED_POINT_ITERATIONS = 12
 # kicks per block of the tangent propagation: the (m, 2n) tangents are read and updated once per
@@ -202,6 +202,11 @@ class _Kick:
                                                with_stiffness=with_stiffness)
         return force @ self.coupling_dynamic, d, force, stiffness
 
+    def flexibility_effect(self, forces: torch.Tensor) -> torch.Tensor:
+        """``G f`` ``(m, m_e)``: the deformation that element-force rows ``f`` cause through the
+        condensed modes (zero without condensation)."""
+        return forces @ self.flexibility.T if self.condensed else torch.zeros_like(forces)
+
     def tangent_deformation(self, reach: torch.Tensor, stiffness: torch.Tensor) -> torch.Tensor:
         """``dd`` ``(m, m_e)`` from ``dreach = C dq`` ``(m, m_e)`` at one state."""
         dd = reach
@@ -230,10 +235,13 @@ def _propagate_tangents(
     times: torch.Tensor,
     weights: torch.Tensor,
     stiffness: torch.Tensor,
+    forcing: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Tangents ``dq, dp`` ``(m, n)`` through the kicks at ``times`` ``(K,)`` [s] of lengths
     ``weights`` ``(K,)`` [s] with element stiffnesses ``stiffness`` ``(K, m_e)``; returns them at
-    ``times[-1]``.
+    ``times[-1]``. ``forcing`` ``(K, m, m_e)``: element-force changes at each kick that do not come
+    from the tangents (parameter tangents: ``d law / d p``), entering like them through the
+    condensation.
 
     The tangents live in the frame rotating with the exact linear flow, ``[dq; dp](t) = R(t) U``,
     ``U = [u_q, u_p]`` ``(m, 2n)``, where a kick is the rank-``m_e`` update ``U <- U (I + M_k B_k G_k)``:
@@ -264,11 +272,27 @@ def _propagate_tangents(
             if j:
                 reach = reach + forces[:, : j * m_e] @ interaction[: j * m_e, columns]
             k_stiffness = stiffness[start + j]
-            forces[:, columns] = kick.tangent_deformation(reach, k_stiffness) * k_stiffness
+            if forcing is None:
+                forces[:, columns] = kick.tangent_deformation(reach, k_stiffness) * k_stiffness
+            else:
+                direct = forcing[start + j]
+                forces[:, columns] = kick.tangent_deformation(reach - kick.flexibility_effect(direct),
+                                                              k_stiffness) * k_stiffness + direct
         u.addmm_(forces, update)
     cos, sin_over, omega_sin = _rotation(omega, float(times[-1]))
     u_q, u_p = u.split(n, dim=-1)
     return cos * u_q + sin_over * u_p, cos * u_p - omega_sin * u_q
+
+
+def _parameter_forcing(data: _ModalData, parameters: Sequence[tuple[int, str]], deformations: torch.Tensor
+                       ) -> torch.Tensor:
+    """``d law / d p`` ``(K, P, m_e)`` at the deformations ``(K, m_e)`` of ``K`` kicks, each parameter
+    ``(element index, attribute)`` in its element's column."""
+    forcing = torch.zeros(deformations.shape[0], len(parameters), deformations.shape[1], dtype=deformations.dtype)
+    rates = torch.zeros(deformations.shape[0], dtype=deformations.dtype)
+    for row, (index, name) in enumerate(parameters):
+        forcing[:, row, index] = law_parameter_derivative(data.elements[index], name, deformations[:, index], rates)
+    return forcing
 
 
 @dataclass(frozen=True)
@@ -318,6 +342,33 @@ class ModalSplittingIntegrator(AbstractIntegrator):
         tangents: torch.Tensor | None = None,
         fractions: Sequence[float] = (1.0,),
     ) -> Propagation:
+        return self._integrate(model, z0, period, tangents, fractions, ())
+
+    def period_derivative(self, model: StructuralModel, z0: torch.Tensor, period: float) -> torch.Tensor:
+        """``dz(T)/dT`` of the map at its step count for ``period``, by a central difference in ``T``
+        (relative step 1e-6) at that fixed count: the splitting's map differs from the flow by its
+        error (1e-5 to 1e-4 of the frequency on the aircraft), and so does the central difference
+        of its orbit that Newton uses (``velocity_end``)."""
+        steps = self.step_count(model, period)
+        delta = 1e-6 * period
+        ends = [self._integrate(model, z0, period + sign * delta, None, (1.0,), (), steps=steps).states[-1]
+                for sign in (1.0, -1.0)]
+        return (ends[0] - ends[1]) / (2.0 * delta)
+
+    def parameter_tangents(self, model: StructuralModel, z0: torch.Tensor, period: float,
+                           parameters: Sequence[tuple[int, str]], steps: int | None = None) -> torch.Tensor | None:
+        """``dz(T)/dp`` ``(P, 2n)`` for scalar element parameters ``(element index, attribute)``:
+        tangent rows of the same discrete map (the step count depends on the model and the period
+        only, so ``steps`` is not needed), started at zero and forced at every kick by
+        ``d law / d p`` at its deformation (through the condensation where modes are condensed)."""
+        if not parameters:
+            return None
+        start = torch.zeros(len(parameters), z0.shape[-1], dtype=z0.dtype)
+        return self._integrate(model, z0, period, start, (1.0,), parameters).tangents
+
+    def _integrate(self, model: StructuralModel, z0: torch.Tensor, period: float, tangents: torch.Tensor | None,
+                   fractions: Sequence[float], parameters: Sequence[tuple[int, str]], steps: int | None = None
+                   ) -> Propagation:
         values = check_fractions(fractions)
         if tangents is not None and z0.ndim != 1:
             raise ValueError("tangents can only be propagated with an unbatched z0 of shape (2n,)")
@@ -325,7 +376,7 @@ class ModalSplittingIntegrator(AbstractIntegrator):
             raise ValueError(f"period must be positive, got {period}")
         data = _modal_data(model)
         n = model.n_dofs
-        steps = self.step_count(model, period)
+        steps = steps if steps is not None else self.step_count(model, period)
         step = period / steps
         kick = _Kick(data, self._dynamic(data))
         with_tangents = tangents is not None
@@ -338,13 +389,16 @@ class ModalSplittingIntegrator(AbstractIntegrator):
             if kick.condensed:
                 # the condensed modes start with their free part: remove the quasi-static one
                 force, stiffness = kick.law(q @ data.coupling.T, with_stiffness=with_tangents)
-                q = q + force @ kick.response
                 if with_tangents:
                     dq = dq + ((dq @ data.coupling.T) * stiffness) @ kick.response
+                    if parameters:
+                        dq = dq + _parameter_forcing(data, parameters, (q @ data.coupling.T).unsqueeze(0))[0] \
+                            @ kick.response
+                q = q + force @ kick.response
             cos, sin_over, omega_sin = _rotation(data.omega, step)
             half = 0.5 * step
             modal_force, d, force, stiffness = kick(q, None, with_stiffness=with_tangents)
-            stiffnesses = [stiffness]
+            stiffnesses, deformations = [stiffness], [d]
             outputs = []
             done = 0
             for fraction in values:
@@ -359,6 +413,7 @@ class ModalSplittingIntegrator(AbstractIntegrator):
                     p = p - half * modal_force
                     done += 1
                     stiffnesses.append(stiffness)
+                    deformations.append(d)
                 remainder = (target - whole) * step
                 if remainder > 1e-9 * step:
                     outputs.append(self._partial(kick, data, (q, p, modal_force, d), remainder))
@@ -375,11 +430,13 @@ class ModalSplittingIntegrator(AbstractIntegrator):
                 times = torch.arange(steps + 1, dtype=z0.dtype) * step
                 weights = torch.full((steps + 1,), step, dtype=z0.dtype)
                 weights[[0, -1]] = half
+                forcing = _parameter_forcing(data, parameters, torch.stack(deformations)) if parameters else None
                 dq, dp = _propagate_tangents(kick, data.omega, dq, dp, times, weights,
-                                             torch.stack(stiffnesses))
+                                             torch.stack(stiffnesses), forcing)
                 if kick.condensed:
-                    dd = kick.tangent_deformation(dq @ data.coupling.T, stiffness)
-                    dq = dq - (dd * stiffness) @ kick.response
+                    direct = torch.zeros_like(dq[:, : len(data.elements)]) if forcing is None else forcing[-1]
+                    dd = kick.tangent_deformation(dq @ data.coupling.T - kick.flexibility_effect(direct), stiffness)
+                    dq = dq - (dd * stiffness + direct) @ kick.response
                 images = torch.cat([dq @ data.shapes.T, dp @ data.shapes.T], dim=-1)
         states = torch.stack(outputs)
         if not bool(torch.isfinite(states).all()) or (images is not None and not bool(torch.isfinite(images).all())):
