@@ -32,9 +32,7 @@ default 1e-4.
 from __future__ import annotations
 
 import argparse
-import csv
 import math
-import re
 import statistics
 import time
 from pathlib import Path
@@ -46,6 +44,7 @@ from torchnnm.continuation import Continuation, ContinuationConfig, linear_mode_
 from torchnnm.continuation.config import StopConfig
 from torchnnm.elements import CubicSpring
 from torchnnm.events import DetectionConfig
+from torchnnm.fem.export import symmetric_wing_torsion_mode
 from torchnnm.floquet import FloquetConfig, floquet_analysis
 from torchnnm.flow import Flow
 from torchnnm.integrators import ModalSplittingIntegrator
@@ -64,18 +63,6 @@ def median_time(function, repeats: int) -> float:
         function()
         times.append(time.perf_counter() - began)
     return statistics.median(times)
-
-
-def torsion_mode(model_file: Path) -> tuple[int, float]:
-    """1-based number and frequency [Hz] of the symmetric wing torsion mode in modes.csv: of the
-    rows named so, the one with the largest kinetic-energy share in the wing and tanks."""
-    with (model_file.parent / "modes.csv").open() as handle:
-        rows = [row for row in csv.DictReader(handle)
-                if row["description"].startswith("symmetric wing") and "torsion" in row["description"]]
-    if not rows:
-        raise SystemExit(f"no symmetric wing torsion mode in {model_file.parent / 'modes.csv'}")
-    best = max(rows, key=lambda row: float(re.search(r"\((\d+) % kinetic", row["description"]).group(1)))
-    return int(best["mode"]), float(best["freq_hz"])
 
 
 def orbit_guess(model: StructuralModel, mode: int, amplitude: float) -> tuple[torch.Tensor, float]:
@@ -134,7 +121,7 @@ def main() -> None:
     if not args.model.is_file():
         raise SystemExit(f"{args.model} not found: run experiments/aircraft_build.py --out {args.model.parent}")
     model = load_model(args.model)
-    mode, freq = torsion_mode(args.model)
+    mode, freq = symmetric_wing_torsion_mode(args.model)
     integrator = ModalSplittingIntegrator(steps_per_period=args.steps, cutoff_hz=args.cutoff_hz)
     z0, period = orbit_guess(model, mode, args.amplitude)
     print(f"model {args.model}: {model.n_dofs} DOFs, symmetric wing torsion = mode {mode} ({freq:.4f} Hz), "

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 from pathlib import Path
 from typing import Literal
 
@@ -112,3 +113,18 @@ def write_model_files(
     }
     (out / "reduction.json").write_text(json.dumps(report, indent=2) + "\n")
     return path
+
+
+def symmetric_wing_torsion_mode(model_file: str | Path) -> tuple[int, float]:
+    """1-based number and frequency [Hz] of the symmetric wing torsion mode in the ``modes.csv``
+    beside ``model_file``: of the rows named so, the one with the largest kinetic-energy share in
+    the wing and tanks."""
+    table = Path(model_file).parent / "modes.csv"
+    with table.open() as handle:
+        rows = [row for row in csv.DictReader(handle)
+                if row["description"].startswith("symmetric wing") and "torsion" in row["description"]]
+    if not rows:
+        raise ValueError(f"{table}: no symmetric wing torsion mode")
+    best = max(rows, key=lambda row: float(re.search(r"\((\d+) % kinetic", row["description"]).group(1)))
+    return int(best["mode"]), float(best["freq_hz"])
+
