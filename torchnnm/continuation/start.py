@@ -99,7 +99,8 @@ def _amplitude_for_ratio(model: StructuralModel, shape: torch.Tensor, ratio: flo
     with torch.enable_grad():
         t = torch.zeros((), dtype=shape.dtype, requires_grad=True)
         force = model.nonlinear_force(t * shape.detach(), zero)
-        rest_rows = [torch.autograd.grad(f, t, retain_graph=True, allow_unused=True)[0] for f in force]
+        rest_rows = [torch.autograd.grad(f, t, retain_graph=True, allow_unused=True)[0] if f.requires_grad else None
+                     for f in force]
     at_rest = torch.stack([torch.zeros((), dtype=shape.dtype) if r is None else r.detach() for r in rest_rows])
 
     def force_ratio(amplitude: float) -> float:
