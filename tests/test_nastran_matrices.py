@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -104,3 +105,25 @@ def test_nastran_input_errors_name_the_file_the_matrix_and_what_is_expected(tmp_
     monkeypatch.setitem(sys.modules, "pyyeti.nastran", None)
     message = error("model.op4:MAA", "model.op4:KAA")
     assert "[model].mass" in message and "pip install 'torchnnm[nastran]'" in message
+
+
+def test_dmig_matrices_that_nastran_wrote_to_output2_read_like_their_punch_input(tmp_path):
+    """pyyeti's test data: DMIG matrices defined in a punch file (``matrix_factory.pch``: grids 1-3,
+    all six components, and SPOINTs 10-12) and the OUTPUT2 file a NASTRAN run wrote from them
+    (``matrix.op2``, the same matrices prefixed ``M``). Both routes must give the same labels and
+    values, and the unsymmetric ``PATRN`` must be refused as a stiffness."""
+    data = Path(pyyeti.__file__).parent / "tests" / "nastran_dmig_data"
+    if not (data / "matrix.op2").is_file():
+        pytest.skip(f"pyyeti's NASTRAN test data is not installed ({data})")
+    labels = tuple(f"{grid}:{c}" for grid in (1, 2, 3) for c in range(1, 7)) + ("q:10", "q:11", "q:12")
+    models = []
+    for entry in (f"{data / 'matrix.op2'}:MIDENT", f"{data / 'matrix_factory.pch'}:IDENT"):
+        (tmp_path / "m.toml").write_text(f'[model]\nmass = "{entry}"\nstiffness = "{entry}"\n')
+        models.append(load_model(tmp_path / "m.toml"))
+    for model in models:
+        assert model.dof_labels == labels
+        np.testing.assert_array_equal(model.stiffness.detach().numpy(), np.eye(21))
+    (tmp_path / "m.toml").write_text(f'[model]\nmass = "{data / "matrix.op2"}:MIDENT"\n'
+                                     f'stiffness = "{data / "matrix.op2"}:MPATRN"\n')
+    with pytest.raises(ModelFileError, match=r"\[model\]\.stiffness: stiffness must be symmetric"):
+        load_model(tmp_path / "m.toml")
