@@ -199,7 +199,7 @@ def main(argv: list[str] | None = None) -> None:
         todo = [hidden_effects.draw_spec(structures[k % len(structures)], t, 0) for k, t in enumerate(types)]
     else:
         if "," in args.seeds:
-            todo = [hidden_effects.draw_spec(structure, t, int(seed)) for seed in args.seeds.split(",")
+            todo = [hidden_effects.draw_spec(structure, t, int(seed)) for seed in args.seeds.split(",") if seed.strip()
                     for structure in structures for t in types]
         else:
             todo = hidden_effects.specs(structures, types, int(args.seeds))
