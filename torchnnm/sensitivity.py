@@ -11,12 +11,19 @@ Jacobian ``J = dR/dy`` the implicit function theorem gives ``dy/dp = -J^+ dR/dp`
 
 :func:`nnm_at_energy` returns ``z0``, ``T`` and the frequency as tensors whose graph reaches the
 model's parameters (``model.named_parameters()``: ``mass``, ``stiffness``,
-``nonlinearity.<k>.<name>``). The backward pass is the adjoint of that formula: for cotangents
-``ybar`` it solves ``lambda = J (J'J)^-1 ybar`` and returns ``-lambda' dR/dp`` for every parameter
-at once, the vector-Jacobian product of ``z(T; p)`` coming from one differentiable integration of
-the orbit (Dormand-Prince 8 at a fixed step count converged to ``MAP_RTOL``) and reverse-mode
-autograd. ``J`` is the corrector's Jacobian at the converged point (monodromy from the sensitivity
-equations). Second derivatives are not supported.
+``nonlinearity.<k>.<name>``). ``J`` is the corrector's Jacobian at the converged point (monodromy
+from the sensitivity equations), with the integrator's own ``dz(T)/dT`` as its period column.
+``dR/dp`` comes
+
+- for scalar parameters of connection elements, from the integrator's forward-mode parameter
+  tangents of its own discrete map (``parameter_tangents`` of ``fixed_dopri8`` and
+  ``modal_splitting``: about one shooting iteration), then ``dy/dp`` by least squares;
+- otherwise (matrices among the parameters), from the adjoint: for cotangents ``ybar``,
+  ``lambda = J (J'J)^-1 ybar`` and ``-lambda' dR/dp`` for every parameter at once, the
+  vector-Jacobian product of ``z(T; p)`` from one reverse pass through a differentiable
+  Dormand-Prince 8 orbit (at ``fixed_dopri8``'s step count, else one converged to ``MAP_RTOL``).
+
+Second derivatives are not supported.
 """
 from __future__ import annotations
 
@@ -52,7 +59,8 @@ class NNMPoint:
     Attributes
     ----------
     z0 : (2n,) initial state [m, m/s] on the phase condition ``v_{phase_dof}(0) = 0``
-    period : 0-d tensor [s];  freq_hz : 0-d tensor [Hz], ``1 / period`` on a backbone (``k / period`` where the orbit repeats k times)
+    period : 0-d tensor [s];  freq_hz : 0-d tensor [Hz], ``1 / period`` on a backbone (``k / period``
+        where the orbit repeats ``k`` times)
     energy : the energy it was computed at [J];  mode : linear mode of its branch (1-based)
     phase_dof : index of the DOF whose velocity is zero at ``t = 0``
     parameter_names : the parameters the graph reaches, as in ``model.named_parameters()``
