@@ -184,11 +184,12 @@ class _Linearisation:
                  integrator: AbstractIntegrator | None = None) -> None:
         self.model, self.z0, self.period, self.parameters = model, z0, period, parameters
         self.integrator = integrator
+        self.solver_model = _frozen(model)  # the integrator's calls need no graph (and may swap parameters)
         size = z0.shape[0]
         with torch.no_grad():
             if integrator is not None:  # dz(T)/dT of the integrator's own map (a splitting's differs from g);
                 # a copy, so that the branch's integrator keeps its step memory (resumes stay bit-identical)
-                velocity = copy.deepcopy(integrator).period_derivative(_frozen(model), z0, period)
+                velocity = copy.deepcopy(integrator).period_derivative(self.solver_model, z0, period)
             else:
                 velocity = model.vector_field(z0)
         _, energy_gradient = model.energy_gradient(z0)
@@ -214,7 +215,7 @@ class _Linearisation:
         offered = getattr(self.integrator, "parameter_tangents", None)
         if located is None or offered is None:
             return None
-        end_tangents = offered(_frozen(self.model), self.z0, self.period, located, self.steps)
+        end_tangents = offered(self.solver_model, self.z0, self.period, located, self.steps)
         if end_tangents is None:
             return None
         with torch.enable_grad():
