@@ -224,15 +224,22 @@ class PowerDamper(Law):
 
 @dataclass
 class QuadraticCubic(Law):
+    """``k2 d^2 + k3 d^3 (+ k4 d^4)``: an asymmetric joint; the quartic term (variant ``"quartic"``)
+    makes the law differ from any polynomial a tool may fit up to the cubic."""
+
     k2: float
     k3: float
-    name = "quadratic_cubic_spring"
+    k4: float = 0.0
+
+    @property
+    def name(self) -> str:  # noqa: D401
+        return "quadratic_cubic_quartic_spring" if self.k4 else "quadratic_cubic_spring"
 
     def force(self, d, v, z=None):  # noqa: ANN001, ANN201
-        return self.k2 * d * d + self.k3 * d**3
+        return self.k2 * d * d + self.k3 * d**3 + self.k4 * d**4
 
     def parameters(self) -> dict[str, float]:
-        return {"k2": self.k2, "k3": self.k3}
+        return {"k2": self.k2, "k3": self.k3, **({"k4": self.k4} if self.k4 else {})}
 
 
 @dataclass
@@ -593,7 +600,8 @@ class CaseSpec:
     ``noise``: ``"white"`` or ``"filtered"`` (2nd-order Butterworth low-pass white noise, with a
     component common to every response channel). ``n_unmeasured``: DOFs without a sensor (never at
     the hidden connection or the excitation). ``variant``: for cubic ``hardening``/``softening`` plus
-    ``_quintic`` or ``_pure``; damper exponent ``"e1.5"``/``"e2"``. ``levels``: swept-sine force
+    ``_quintic`` or ``_pure``; damper exponent ``"e1.5"``/``"e2"``; quadratic ``"quartic"`` (set by hand:
+    :func:`draw_spec` never draws it). ``levels``: swept-sine force
     levels [N] replacing the structure's five (uses alternate, estimation at both ends).
     """
 
@@ -761,7 +769,9 @@ def build_case(spec: CaseSpec) -> Case:
             ratio = rng.uniform(0.15, 0.25) * rng.choice([-1.0, 1.0])
             k2 = ratio * k_conn / a_top
             k3 = 0.05 * k_conn / (0.75 * a_top**2) * rng.choice([-1.0, 1.0])
-            law = QuadraticCubic(float(k2), float(k3))
+            # quartic variant: an even term of the same sign with 40 % of the quadratic's force at the top level
+            k4 = 0.4 * k2 / a_top**2 if spec.variant == "quartic" else 0.0
+            law = QuadraticCubic(float(k2), float(k3), float(k4))
             sizing["k2_top_force_over_linear"] = float(ratio)
         elif spec.type == "friction":
             slip_ratio = rng.uniform(2.0, 4.0)     # kt a_top / Fs: well into slip at the top level

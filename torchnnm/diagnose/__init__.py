@@ -6,6 +6,8 @@ effect, add it to the model, show the gap shrink.
 - :mod:`~torchnnm.diagnose.find`: per band and level discrepancies;
 - :mod:`~torchnnm.diagnose.candidates`, :mod:`~torchnnm.diagnose.screening`: the effect library
   (from the element registry) ranked by BIC;
+- :mod:`~torchnnm.diagnose.select`, :mod:`~torchnnm.diagnose.even_term`: the shortlist fitted and
+  compared, then the second-harmonic test for an asymmetric joint;
 - :mod:`~torchnnm.diagnose.fit`, :mod:`~torchnnm.diagnose.update`: output-error fit, updated model file;
 - :mod:`~torchnnm.diagnose.report`, :mod:`~torchnnm.diagnose.workflow`: the report and :func:`diagnose`.
 """

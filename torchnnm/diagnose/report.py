@@ -164,6 +164,14 @@ def write_report(
     if len(report["ties"]) > 1:
         lines += ["", "Tied (cannot be told apart within the noise): " + ", ".join(
             f"{c['type']} at {_where(c) or c.get('mode')} (p {c['probability']:.2f})" for c in report["ties"]) + "."]
+    even = report.get("even_term_test")
+    if even is not None:
+        lines += ["", f"Second-harmonic test on the unexcited lines {even['band_hz'][0]:.3g}-{even['band_hz'][1]:.3g} Hz "
+                      f"(gap there: named effect {even['harmonic_gap_named']:.3f}, cubic "
+                      f"{even['harmonic_gap_cubic']:.3f}, k2 d^2 + k3 d^3 {even['harmonic_gap_with_even_term']:.3f}): "
+                      f"the even term is {even['t_over_cubic']:.1f} standard errors better than the cubic alone "
+                      f"(threshold {even['threshold']:g}) and {even['t_over_named']:.1f} better than the named effect; "
+                      + ("significant." if even["significant"] else "not significant.")]
     lines += ["", f"Decision: {report['decision']}.", "", "## 3. Add", ""]
     lines.append(f"Effect **{effect['type']}** at {_where(effect) or effect.get('mode', '-')}:")
     for key, value in effect["parameters"].items():

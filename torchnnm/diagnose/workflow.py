@@ -17,6 +17,7 @@ from ..elements import AbstractElement
 from ..io.campaign import FRF_KINDS, read_campaign
 from ..io.model_file import load_model
 from ..model import StructuralModel
+from . import even_term
 from .backbone import BackboneConfig, show_backbone
 from .calibrate import calibrate_lowest_level
 from .candidates import LINEAR_DAMPING, LINEAR_STIFFNESS, NONE, Location, connections
@@ -346,6 +347,7 @@ def diagnose(
     tables, stiffness_changes, damping_changes = [], [], None
     ties: list[FittedCandidate] = []
     final = None
+    even: even_term.EvenTermCheck | None = None
     calibration_note = ""
     if at_noise:
         decision = (f"the nominal model reproduces every run to within {NONE_FACTOR:g} x its noise floor: "
@@ -418,6 +420,33 @@ def diagnose(
                                         "errors of the calibrated one, so the calibration is not kept")
             added = factory([torch.tensor(float(v), dtype=torch.float64) for v in final.values])
             effect, tables, stiffness_changes, damping_changes = _effect_entry(working, choice, final.values, final.sigma)
+            even_note = ""
+            if choice.hypothesis.location is not None and estimation:
+                location = choice.hypothesis.location
+                even = even_term.check_even_term(working, campaign, location, added, estimation, residual_of,
+                                                 residual_of.segments, residual_of.n_pairs, sim_config,
+                                                 max_iterations=config.max_iterations)
+                if even is not None:
+                    say("name", f"second-harmonic test on {even.band_hz[0]:.3g}-{even.band_hz[1]:.3g} Hz: "
+                                f"k2 d^2 + k3 d^3 is {even.t:.1f} standard errors better there than the cubic alone, "
+                                f"{even.t_named:.1f} better than {choice.hypothesis.type} with the band")
+                if even is not None and even.significant:
+                    # The joint's law is fitted to the band, where the response is (the harmonic lines
+                    # are small, and their fit pulls k3 towards the third harmonic).
+                    def polynomial(values: np.ndarray) -> np.ndarray:
+                        return residual_of(even_term.polynomial_elements(working, location, *map(float, values)))
+
+                    final = fit_parameters(polynomial, even.fit.values, n_pairs=residual_of.n_pairs,
+                                           segments=residual_of.segments, max_iterations=config.max_iterations)
+                    if final.status == FitStatus.DIVERGED:
+                        final = even.fit
+                    added = even_term.polynomial_elements(working, location, *(float(v) for v in final.values))
+                    effect, tables = even_term.effect_entry(location, final, even, choice.probability)
+                    even_note = (f"; then the second-harmonic test: on the unexcited lines {even.band_hz[0]:.3g}-"
+                                 f"{even.band_hz[1]:.3g} Hz above the band, k2 d^2 + k3 d^3 (fitted there and in the "
+                                 f"band) is {even.t:.1f} standard errors (>= {even_term.EVEN_TERM_T:g}) better than the "
+                                 f"cubic alone, and over both {even.t_named:.1f} better than {choice.hypothesis.type}: "
+                                 "the joint is asymmetric, named quadratic_stiffness")
             tie_note = ("" if len(ties) == 1 else
                         f"; tied within {TIE_T:g} standard errors with " + ", ".join(
                             f"{c.hypothesis.type}@{c.hypothesis.location.name if c.hypothesis.location else c.hypothesis.mode}"
@@ -433,7 +462,7 @@ def diagnose(
                 for c in replaced if validated)
             decision = (f"accepted: {choice.hypothesis.type} has the lowest estimation gap of the fitted candidates"
                         f"{' that validate' if replaced and validated else ''} (probability {choice.probability:.2f}; 'none' is "
-                        f"{t_none:.1f} standard errors worse){tie_note}{replaced_note}{calibration_note}")
+                        f"{t_none:.1f} standard errors worse){tie_note}{replaced_note}{calibration_note}{even_note}")
     say("add", decision)
     comment = (f"Updated by torchnnm diagnose from {model_path.name} and {campaign_path.name}.\n"
                f"Effect: {effect['type']} at {effect.get('connections', effect['dofs'])} ({decision}).")
@@ -501,6 +530,7 @@ def diagnose(
                                                    + ("; the calibrated model is the update" if working is not model
                                                       else ""))},
         "decision": decision,
+        "even_term_test": None if even is None else even.as_dict(),
         "split": split,
         "skipped_runs": skipped,
         "analysis_band_hz": list(sim_config.band),

@@ -1,0 +1,217 @@
+"""Is the named joint asymmetric? The second-harmonic test on the lines above the excited band.
+
+A quadratic stiffness ``k2 d^2`` (a joint stiffer in compression than in tension) acts on the first
+harmonic only at second order: an effective softening ``~ k2^2 a^2``, the amplitude law of a cubic,
+and with a higher even term a softening that a friction joint imitates. Inside the excited band a
+symmetric law explains it, and the screening names one. The even term's own signature is the
+second harmonic (and a static offset, which accelerometers do not see). For the modes in the upper
+half of a sweep it lies above the band, on lines the force does not excite, where the measurement
+holds only noise and the nonlinear harmonics (a symmetric law's third harmonic lands there too, but
+at ``3 f``, not ``2 f``).
+
+So, once an effect is named at a connection, ``k2 d^2 + k3 d^3`` and ``k3 d^3`` alone are fitted
+there on the analysis band and the unexcited lines above it (:func:`harmonic_band`, up to twice the
+band's top), and the named effect is evaluated on the same lines. The quadratic type is named when
+
+- on the harmonic lines, the even term lowers the cost of the cubic by at least ``EVEN_TERM_T``
+  standard errors of the paired noise test (:func:`~torchnnm.diagnose.select.paired_t`), the
+  significance the workflow asks of any named effect against ``none``: the data hold a second
+  harmonic (judged there alone: in the band one more coefficient always fits a little better);
+- and ``k2 d^2 + k3 d^3`` costs less than the named effect on both sets of lines together.
+
+Measured on the test bed's quadratic campaigns (law ``k2 d^2 + k3 d^3``): ``t`` = 78 and 274, ``k2``
+within 1 % of the truth; on hidden cubic (+ quintic) springs ``t`` = 0.2 and 1.8 (``notes/issue-14.md``).
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..elements import AbstractElement, ElementSpecError
+from ..elements.polynomial_spring import PolynomialSpring
+from ..gvt.records import TimeHistory
+from ..io.campaign import Campaign
+from ..model import StructuralModel
+from .candidates import Location
+from .fit import FitResult, FitStatus, fit_parameters
+from .localised import NotConverged
+from .measurements import MeasuredRun, prepare_runs
+from .select import paired_t
+from .simulate import SimulationConfig, Simulator, residual_segments, weighted_residuals
+
+EFFECT = "quadratic_stiffness"
+POWERS = (2, 3)
+EVEN_TERM_T = 3.0
+"""Paired cost difference, in standard errors, above which the even term is named."""
+BAND_MARGIN = 1.02
+"""The harmonic lines start this factor above the excited band's top (its edge still carries force)."""
+MIN_WIDTH = 1.2
+"""A harmonic band narrower than this ratio of its edges (Nyquist close to the band) is not tested."""
+NYQUIST_SHARE = 0.9
+
+
+def harmonic_band(band: tuple[float, float], sample_rate: float) -> tuple[float, float] | None:
+    """The unexcited lines ``(f_low, f_high)`` [Hz] that carry the second harmonics of the band's upper
+    half: from just above the band to twice its top (or 0.9 Nyquist); ``None`` when too narrow."""
+    low = BAND_MARGIN * band[1]
+    high = min(2.0 * band[1], NYQUIST_SHARE * sample_rate / 2.0)
+    return (low, high) if high >= MIN_WIDTH * low else None
+
+
+def polynomial_elements(model: StructuralModel, location: Location, k2: float, k3: float) -> list[AbstractElement]:
+    """``k2 d^2 + k3 d^3`` [N] at every connection of ``location``."""
+    return [PolynomialSpring(model.n_dofs, member.indices(model), list(POWERS), [k2, k3])
+            for member in location.members]
+
+
+@dataclass(frozen=True)
+class EvenTermCheck:
+    """Outcome of the test at one connection.
+
+    band_hz : the harmonic lines compared [Hz]
+    fit : the ``(k2 [N/m^2], k3 [N/m^3])`` fit on the analysis band and the harmonic lines
+    t : how many standard errors the cubic alone (fitted there too) costs more than ``fit`` on the
+        harmonic lines
+    t_named : how many standard errors the named effect costs more than ``fit`` (negative: less)
+    gap_named, gap_cubic, gap_even : the gap on the harmonic lines of the named effect, of the
+        cubic alone and of ``fit`` [-]
+    """
+
+    band_hz: tuple[float, float]
+    fit: FitResult
+    t: float
+    t_named: float
+    gap_named: float
+    gap_cubic: float
+    gap_even: float
+
+    @property
+    def significant(self) -> bool:
+        return self.t >= EVEN_TERM_T and self.t_named > 0.0
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"band_hz": list(self.band_hz), "k2": float(self.fit.values[0]), "k3": float(self.fit.values[1]),
+                "t_over_cubic": self.t, "t_over_named": self.t_named, "threshold": EVEN_TERM_T,
+                "harmonic_gap_named": self.gap_named, "harmonic_gap_cubic": self.gap_cubic,
+                "harmonic_gap_with_even_term": self.gap_even, "significant": self.significant}
+
+
+def _deformation_scale(model: StructuralModel, runs: Sequence[MeasuredRun], location: Location) -> float | None:
+    """Largest measured deformation [m] of the location's first connection, ``None`` without states."""
+    scales = [float(np.abs(location.deformation(model, run.states[0])).max()) for run in runs
+              if run.states is not None]
+    return max(scales) if scales else None
+
+
+def _connection_stiffness(model: StructuralModel, location: Location) -> float:
+    """``|b' K b|`` [N/m] of the location's first connection: the force scale of its deformation."""
+    b = location.vector(model)
+    return float(abs(b @ model.stiffness.detach().numpy() @ b))
+
+
+def check_even_term(
+    model: StructuralModel,
+    campaign: Campaign,
+    location: Location,
+    named: Sequence[AbstractElement],
+    main_runs: Sequence[MeasuredRun],
+    main_residual: Callable[[list[AbstractElement]], np.ndarray],
+    main_segments: np.ndarray,
+    main_pairs: int,
+    config: SimulationConfig,
+    *,
+    max_iterations: int,
+) -> EvenTermCheck | None:
+    """The second-harmonic test at ``location`` for the ``named`` effect's elements (module docstring).
+
+    main_runs : the time-history estimation runs on the analysis band (their states give the
+        deformation scale at ``location``)
+    main_residual : added elements -> weighted residual of the estimation runs on the analysis band
+        (the fits' residual), with its ``main_segments`` and ``main_pairs`` (run, channel) pairs
+    Returns ``None`` where the test cannot be made: no time-history estimation run, no harmonic lines
+    below Nyquist, no measured deformation scale, or simulations that do not converge.
+    """
+    rates = [run.data.sample_rate for run in campaign.runs if isinstance(run.data, TimeHistory)]
+    band = harmonic_band(config.band, min(rates)) if rates else None
+    if band is None:
+        return None
+    harmonic_config = SimulationConfig(band, config.substeps, config.transient, config.initial_state)
+    runs = [r for r in prepare_runs(model, campaign, band)[0] if r.use == "estimation"]
+    scale = _deformation_scale(model, main_runs, location)
+    if not runs or not scale:
+        return None
+    simulator = Simulator(model, runs, harmonic_config, fallback=False)
+    harmonic_segments = residual_segments(runs, harmonic_config, int(main_segments.max()) + 1)
+    segments = np.concatenate([main_segments, harmonic_segments])
+    n_harmonic = harmonic_segments.size
+    harmonic_pairs = sum(len(r.channels) for r in runs)
+
+    def stacked_of(elements: list[AbstractElement]) -> np.ndarray:
+        return np.concatenate([main_residual(elements),
+                               weighted_residuals(simulator(elements), runs, harmonic_config).numpy()])
+
+    def polynomial(values: np.ndarray) -> np.ndarray:
+        return stacked_of(polynomial_elements(model, location, float(values[0]), float(values[1])))
+
+    def fit_from_rest(free: list[int]) -> FitResult | None:
+        """Fit the ``free`` coefficients (0: k2, 1: k3) from one Gauss-Newton step at zero: the response
+        is nearly linear in small coefficients."""
+        force = 0.01 * _connection_stiffness(model, location)
+        probes = np.array([force / scale, force / scale**2])
+        rest = polynomial(np.zeros(2))
+        columns = []
+        for k in free:
+            shifted = np.zeros(2)
+            shifted[k] = probes[k]
+            columns.append((polynomial(shifted) - rest) / probes[k])
+        start = np.linalg.lstsq(np.stack(columns, axis=1), -rest, rcond=None)[0]
+        start = np.where(start == 0.0, probes[free], start)
+
+        def residual(values: np.ndarray) -> np.ndarray:
+            full = np.zeros(2)
+            full[free] = values
+            return polynomial(full)
+
+        fit = fit_parameters(residual, list(start), n_pairs=main_pairs + harmonic_pairs, segments=segments,
+                             max_iterations=max_iterations)
+        return None if fit.status == FitStatus.DIVERGED else fit
+
+    try:
+        named_residual = stacked_of(list(named))
+        even, cubic = fit_from_rest([0, 1]), fit_from_rest([1])
+    except (NotConverged, ElementSpecError):
+        return None
+    if even is None or cubic is None:
+        return None
+
+    def harmonic_gap(residual: np.ndarray) -> float:
+        tail = residual[-n_harmonic:]
+        return float(np.sqrt(tail @ tail / harmonic_pairs))
+
+    # The even term's evidence is the harmonic lines alone: in the band, one more coefficient always
+    # fits a little better.
+    t_harmonic = paired_t(cubic.residual[-n_harmonic:], even.residual[-n_harmonic:], harmonic_segments)
+    return EvenTermCheck(band, even, t_harmonic,
+                         paired_t(named_residual, even.residual, segments), harmonic_gap(named_residual),
+                         harmonic_gap(cubic.residual), harmonic_gap(even.residual))
+
+
+def effect_entry(location: Location, fit: FitResult, check: EvenTermCheck, probability: float
+                 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """The report's effect and the updated model's ``[[nonlinearity]]`` tables for ``k2 d^2 + k3 d^3``
+    with the coefficients of ``fit`` (the band's fit after a significant ``check``)."""
+    k2, k3 = (float(v) for v in fit.values)
+    effect: dict[str, Any] = {
+        "type": EFFECT, "dofs": list(location.labels), "parameters": {"k2": k2, "k3": k3},
+        "uncertainty": {"k2": float(fit.sigma[0]), "k3": float(fit.sigma[1])},
+        "probability": probability, "fixed": {"powers": list(POWERS)}, "element_type": PolynomialSpring.type_name,
+        "even_term": check.as_dict(),
+    }
+    if location.group:
+        effect["connections"] = [list(m.labels) for m in location.members]
+    tables = [{"type": PolynomialSpring.type_name, "dofs": list(m.labels), "powers": list(POWERS),
+               "coefficients": [k2, k3]} for m in location.members]
+    return effect, tables
