@@ -17,6 +17,7 @@ band's top), and the named effect is evaluated on the same lines. The quadratic 
   standard errors of the paired noise test (:func:`~torchnnm.diagnose.select.paired_t`), the
   significance the workflow asks of any named effect against ``none``: the data hold a second
   harmonic (judged there alone: in the band one more coefficient always fits a little better);
+- it removes at least ``MIN_EXPLAINED`` of the residual power there: a harmonic a spectrum shows;
 - and ``k2 d^2 + k3 d^3`` costs less than the named effect on both sets of lines together.
 
 Measured on the test bed's quadratic campaigns (law ``k2 d^2 + k3 d^3``): ``t`` = 78 and 274, ``k2``
@@ -46,6 +47,10 @@ EFFECT = "quadratic_stiffness"
 POWERS = (2, 3)
 EVEN_TERM_T = 3.0
 """Paired cost difference, in standard errors, above which the even term is named."""
+MIN_EXPLAINED = 0.05
+"""Share of the harmonic lines' residual power the even term must remove: a second harmonic that a
+spectrum shows. The paired test alone is not enough there: fitting k2 to those lines biases it, and
+on a none campaign it gave t = 3.1 for a power change of 7e-5."""
 BAND_MARGIN = 1.02
 """The harmonic lines start this factor above the excited band's top (its edge still carries force)."""
 MIN_WIDTH = 1.2
@@ -89,12 +94,18 @@ class EvenTermCheck:
     gap_even: float
 
     @property
+    def explained(self) -> float:
+        """Share of the cubic's residual power on the harmonic lines that the even term removes [-]."""
+        return 1.0 - (self.gap_even / self.gap_cubic) ** 2 if self.gap_cubic > 0 else 0.0
+
+    @property
     def significant(self) -> bool:
-        return self.t >= EVEN_TERM_T and self.t_named > 0.0
+        return self.t >= EVEN_TERM_T and self.explained >= MIN_EXPLAINED and self.t_named > 0.0
 
     def as_dict(self) -> dict[str, Any]:
         return {"band_hz": list(self.band_hz), "k2": float(self.fit.values[0]), "k3": float(self.fit.values[1]),
                 "t_over_cubic": self.t, "t_over_named": self.t_named, "threshold": EVEN_TERM_T,
+                "explained_share": self.explained, "min_explained_share": MIN_EXPLAINED,
                 "harmonic_gap_named": self.gap_named, "harmonic_gap_cubic": self.gap_cubic,
                 "harmonic_gap_with_even_term": self.gap_even, "significant": self.significant}
 

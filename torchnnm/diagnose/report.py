@@ -170,7 +170,9 @@ def write_report(
                       f"(gap there: named effect {even['harmonic_gap_named']:.3f}, cubic "
                       f"{even['harmonic_gap_cubic']:.3f}, k2 d^2 + k3 d^3 {even['harmonic_gap_with_even_term']:.3f}): "
                       f"the even term is {even['t_over_cubic']:.1f} standard errors better than the cubic alone "
-                      f"(threshold {even['threshold']:g}) and {even['t_over_named']:.1f} better than the named effect; "
+                      f"(threshold {even['threshold']:g}), removes {100 * even['explained_share']:.1f} % of the "
+                      f"residual power there (at least {100 * even['min_explained_share']:g} %), and is "
+                      f"{even['t_over_named']:.1f} better than the named effect; "
                       + ("significant." if even["significant"] else "not significant.")]
     lines += ["", f"Decision: {report['decision']}.", "", "## 3. Add", ""]
     lines.append(f"Effect **{effect['type']}** at {_where(effect) or effect.get('mode', '-')}:")

@@ -445,7 +445,8 @@ def diagnose(
                     even_note = (f"; then the second-harmonic test: on the unexcited lines {even.band_hz[0]:.3g}-"
                                  f"{even.band_hz[1]:.3g} Hz above the band, k2 d^2 + k3 d^3 (fitted there and in the "
                                  f"band) is {even.t:.1f} standard errors (>= {even_term.EVEN_TERM_T:g}) better than the "
-                                 f"cubic alone, and over both {even.t_named:.1f} better than {choice.hypothesis.type}: "
+                                 f"cubic alone (removing {100 * even.explained:.0f} % of the residual power there), "
+                                 f"and over both {even.t_named:.1f} better than {choice.hypothesis.type}: "
                                  "the joint is asymmetric, named quadratic_stiffness")
             tie_note = ("" if len(ties) == 1 else
                         f"; tied within {TIE_T:g} standard errors with " + ", ".join(
