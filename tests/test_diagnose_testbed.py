@@ -65,12 +65,17 @@ def testbed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     # Stepped sine at 5 levels, 3 DOFs without a sensor, a pure softening cubic (its k3 is comparable).
     stepped_cubic = he.draw_spec("chain", "cubic_stiffness", 3)
     assert stepped_cubic.kind == "stepped" and stepped_cubic.n_unmeasured > 0
+    # Three grid DOFs without a sensor and filtered noise (seed 2's pattern): the equation error,
+    # biased by the expansion at the unmeasured DOFs, placed this cubic at a connection touching one.
+    unmeasured_cubic = _short("grid", "cubic_stiffness", 2, levels=FAST_LEVELS)
+    assert unmeasured_cubic.n_unmeasured == 3
     # 2 % random errors on every spring of the nominal model and filtered noise (seed 1's pattern).
     with_errors = {"levels": FAST_LEVELS}
     none_errors = _short("chain", "none", 1, **with_errors)
     jenkins = _short("chain", "friction", 1, **with_errors)
     assert none_errors.linear_errors == jenkins.linear_errors == 0.02
-    return {"cubic": he.generate(cubic, out), "none": he.generate(none, out), "quadratic": he.generate(quadratic, out), "stepped": he.generate(stepped, out),
+    return {"cubic": he.generate(cubic, out), "none": he.generate(none, out), "quadratic": he.generate(quadratic, out),
+            "unmeasured_cubic": he.generate(unmeasured_cubic, out), "stepped": he.generate(stepped, out),
             "stepped_cubic": he.generate(stepped_cubic, out), "none_linear_errors": he.generate(none_errors, out),
             "jenkins_linear_errors": he.generate(jenkins, out)}
 
@@ -159,7 +164,7 @@ def test_campaign_reads_back_through_torchnnm(testbed: dict[str, Path]) -> None:
 
 
 @pytest.mark.parametrize("name", ["cubic", "none", "quadratic", "stepped_cubic", "none_linear_errors",
-                                  "jenkins_linear_errors"])
+                                  "jenkins_linear_errors", pytest.param("unmeasured_cubic", marks=pytest.mark.slow)])
 def test_diagnose_meets_the_goals_on_the_testbed(testbed: dict[str, Path], tmp_path: Path, name: str) -> None:
     from torchnnm.diagnose import diagnose
 

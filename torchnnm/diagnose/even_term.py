@@ -13,15 +13,15 @@ So, once an effect is named at a connection, ``k2 d^2 + k3 d^3`` and ``k3 d^3`` 
 there on the analysis band and the unexcited lines above it (:func:`harmonic_band`, up to twice the
 band's top), and the named effect is evaluated on the same lines. The quadratic type is named when
 
-- on the harmonic lines, the even term lowers the cost of the cubic by at least ``EVEN_TERM_T``
-  standard errors of the paired noise test (:func:`~torchnnm.diagnose.select.paired_t`), the
-  significance the workflow asks of any named effect against ``none``: the data hold a second
-  harmonic (judged there alone: in the band one more coefficient always fits a little better);
+- on the harmonic lines, the even term lowers the cost of the symmetric laws (the better of the
+  cubic alone and the named effect) by at least ``EVEN_TERM_T`` standard errors of the paired noise
+  test (:func:`~torchnnm.diagnose.select.paired_t`), the significance the workflow asks of any named
+  effect against ``none``: the data hold a second harmonic (judged there alone: in the band one
+  more coefficient always fits a little better);
 - it removes at least ``MIN_EXPLAINED`` of the residual power there: a harmonic a spectrum shows;
 - and ``k2 d^2 + k3 d^3`` costs less than the named effect on both sets of lines together.
 
-Measured on the test bed's quadratic campaigns (law ``k2 d^2 + k3 d^3``): ``t`` = 78 and 274, ``k2``
-within 1 % of the truth; on hidden cubic (+ quintic) springs ``t`` = 0.2 and 1.8 (``notes/issue-14.md``).
+Measured figures are in ``notes/issue-14.md`` (session 12).
 """
 from __future__ import annotations
 
@@ -78,8 +78,8 @@ class EvenTermCheck:
 
     band_hz : the harmonic lines compared [Hz]
     fit : the ``(k2 [N/m^2], k3 [N/m^3])`` fit on the analysis band and the harmonic lines
-    t : how many standard errors the cubic alone (fitted there too) costs more than ``fit`` on the
-        harmonic lines
+    t : how many standard errors the better symmetric law on the harmonic lines (the named effect,
+        or the cubic alone fitted like ``fit``) costs more than ``fit`` there
     t_named : how many standard errors the named effect costs more than ``fit`` (negative: less)
     gap_named, gap_cubic, gap_even : the gap on the harmonic lines of the named effect, of the
         cubic alone and of ``fit`` [-]
@@ -95,8 +95,10 @@ class EvenTermCheck:
 
     @property
     def explained(self) -> float:
-        """Share of the cubic's residual power on the harmonic lines that the even term removes [-]."""
-        return 1.0 - (self.gap_even / self.gap_cubic) ** 2 if self.gap_cubic > 0 else 0.0
+        """Share of the symmetric laws' (the better of the named effect and the cubic) residual power on
+        the harmonic lines that the even term removes [-]."""
+        reference = min(self.gap_named, self.gap_cubic)
+        return 1.0 - (self.gap_even / reference) ** 2 if reference > 0 else 0.0
 
     @property
     def significant(self) -> bool:
@@ -104,7 +106,7 @@ class EvenTermCheck:
 
     def as_dict(self) -> dict[str, Any]:
         return {"band_hz": list(self.band_hz), "k2": float(self.fit.values[0]), "k3": float(self.fit.values[1]),
-                "t_over_cubic": self.t, "t_over_named": self.t_named, "threshold": EVEN_TERM_T,
+                "t_over_symmetric": self.t, "t_over_named": self.t_named, "threshold": EVEN_TERM_T,
                 "explained_share": self.explained, "min_explained_share": MIN_EXPLAINED,
                 "harmonic_gap_named": self.gap_named, "harmonic_gap_cubic": self.gap_cubic,
                 "harmonic_gap_with_even_term": self.gap_even, "significant": self.significant}
@@ -202,9 +204,11 @@ def check_even_term(
         tail = residual[-n_harmonic:]
         return float(np.sqrt(tail @ tail / harmonic_pairs))
 
-    # The even term's evidence is the harmonic lines alone: in the band, one more coefficient always
-    # fits a little better.
-    t_harmonic = paired_t(cubic.residual[-n_harmonic:], even.residual[-n_harmonic:], harmonic_segments)
+    # The even term's evidence is the harmonic lines alone (in the band one more coefficient always
+    # fits a little better), against the symmetric law that explains them best: the cubic fitted
+    # there, or the named effect (whose own third harmonic may fit them better than that fit).
+    symmetric = min((cubic.residual, named_residual), key=lambda r: float(r[-n_harmonic:] @ r[-n_harmonic:]))
+    t_harmonic = paired_t(symmetric[-n_harmonic:], even.residual[-n_harmonic:], harmonic_segments)
     return EvenTermCheck(band, even, t_harmonic,
                          paired_t(named_residual, even.residual, segments), harmonic_gap(named_residual),
                          harmonic_gap(cubic.residual), harmonic_gap(even.residual))

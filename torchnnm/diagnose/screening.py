@@ -55,21 +55,30 @@ from .simulate import SimulationConfig, effective_samples, weighted_residuals
 AUTO_CONDITION = 1e6  # cond(M) above which "auto" ranks on the output error
 
 
-def choose_method(model: StructuralModel, requested: str) -> tuple[str, str]:
+def choose_method(model: StructuralModel, requested: str, *, unmeasured: int = 0) -> tuple[str, str]:
     """The screening method for ``requested`` (``"auto"`` or one of :data:`METHODS`) and why.
 
-    ``"auto"`` takes the equation error, which needs no simulation, unless ``cond(M)`` exceeds
-    :data:`AUTO_CONDITION`: a modal model ``M = (Phi Phi')^-1`` at near-dependent sensors amplifies
-    the noise on the reconstructed states by up to ``sqrt(cond(M))``. Measured: on the aircraft case
-    (cond 5.7e8) the true effect explained 1.4 % of the equation error and 99.96 % of the output
-    error; on the 4-DOF chain (cond 1.9) and the F-16 model (cond 1.7e4) the equation error named the
-    effects (the output error's columns are driven by band-limited states whose record edges wrap,
-    which confused linear stiffness errors on the chain).
+    ``"auto"`` takes the equation error, which needs no simulation, unless
+
+    - ``unmeasured`` model DOFs have no sensor: their motion is expanded on the near-band modes,
+      and the expansion's error enters the equation error at them and at every DOF coupled to them,
+      so the screening points at the connections around the unmeasured DOFs. Measured on the test
+      bed's campaigns with three unmeasured grid DOFs: a cubic and a clearance were both placed at
+      a connection touching one (estimation gaps 0.049 and 0.20 left); the output error, whose rows
+      are the measured channels only, placed both right (0.009, 0.014);
+    - or ``cond(M)`` exceeds :data:`AUTO_CONDITION`: a modal model ``M = (Phi Phi')^-1`` at
+      near-dependent sensors amplifies the noise on the reconstructed states by up to
+      ``sqrt(cond(M))``. Measured: on the aircraft case (cond 5.7e8) the true effect explained 1.4 %
+      of the equation error and 99.96 % of the output error; on the 4-DOF chain (cond 1.9) the
+      equation error named the effects (the output error's columns are driven by band-limited states
+      whose record edges wrap, which confused linear stiffness errors on the chain).
     """
     if requested != "auto":
         if requested not in METHODS:
             raise ValueError(f"screening must be 'auto' or one of {METHODS}, got {requested!r}")
         return requested, "as requested"
+    if unmeasured:
+        return "output", f"auto: {unmeasured} model DOFs have no sensor, and their expansion would bias the equation error"
     condition = float(np.linalg.cond(model.mass.detach().numpy()))
     if condition > AUTO_CONDITION:
         return "output", f"auto: cond(M) = {condition:.2g} > {AUTO_CONDITION:.0e} amplifies the state noise"

@@ -309,7 +309,8 @@ def diagnose(
         method, method_reason = "calibration", "a level-independent discrepancy: the lowest level's linear calibration"
         hypotheses, localisation = [], []
     elif estimation and all(r.states is not None for r in estimation):
-        method, method_reason = choose_method(working, config.screening)
+        unmeasured = len(set(working.dof_labels) - {c.label for r in estimation for c in r.channels})
+        method, method_reason = choose_method(working, config.screening, unmeasured=unmeasured)
         working_before = before if working is model else [s.numpy() for s in Simulator(working, runs, sim_config)()]
         screened = screen(working, estimation, locations, sim_config, method=method,
                           background=config.linear_background,
@@ -425,10 +426,10 @@ def diagnose(
                 location = choice.hypothesis.location
                 even = even_term.check_even_term(working, campaign, location, added, estimation, residual_of,
                                                  residual_of.segments, residual_of.n_pairs, sim_config,
-                                                 max_iterations=config.max_iterations)
+                                                 max_iterations=config.shortlist_iterations)
                 if even is not None:
                     say("name", f"second-harmonic test on {even.band_hz[0]:.3g}-{even.band_hz[1]:.3g} Hz: "
-                                f"k2 d^2 + k3 d^3 is {even.t:.1f} standard errors better there than the cubic alone, "
+                                f"k2 d^2 + k3 d^3 is {even.t:.1f} standard errors better there than a symmetric law, "
                                 f"{even.t_named:.1f} better than {choice.hypothesis.type} with the band")
                 if even is not None and even.significant:
                     # The joint's law is fitted to the band, where the response is (the harmonic lines
@@ -445,7 +446,8 @@ def diagnose(
                     even_note = (f"; then the second-harmonic test: on the unexcited lines {even.band_hz[0]:.3g}-"
                                  f"{even.band_hz[1]:.3g} Hz above the band, k2 d^2 + k3 d^3 (fitted there and in the "
                                  f"band) is {even.t:.1f} standard errors (>= {even_term.EVEN_TERM_T:g}) better than the "
-                                 f"cubic alone (removing {100 * even.explained:.0f} % of the residual power there), "
+                                 f"better of the cubic alone and {choice.hypothesis.type} (removing "
+                                 f"{100 * even.explained:.0f} % of the residual power there), "
                                  f"and over both {even.t_named:.1f} better than {choice.hypothesis.type}: "
                                  "the joint is asymmetric, named quadratic_stiffness")
             tie_note = ("" if len(ties) == 1 else
