@@ -24,7 +24,7 @@ from torchnnm.diagnose.excitation import excited_band, noise_gaps
 from torchnnm.diagnose.fit import FitStatus, fit_parameters, sandwich_sigma
 from torchnnm.diagnose.localised import LocalisedSimulator
 from torchnnm.diagnose.measurements import MeasuredRun, band_limit, split_uses
-from torchnnm.elements import ELEMENT_TYPES, CubicSpring, NonlinearDamper, register_element
+from torchnnm.elements import ELEMENT_TYPES, CubicSpring, NonlinearDamper, PolynomialSpring, register_element
 from torchnnm.gvt.records import Channel
 from torchnnm.model import StructuralModel
 
@@ -42,9 +42,9 @@ def _sweep(t: np.ndarray, amplitude: float, f0: float = 3.0, f1: float = 30.0, d
 
 
 def _scipy_response(k3: float, c2: float, amplitude: float, fs: float, n: int,
-                    initial: np.ndarray | None = None) -> np.ndarray:
-    """Accelerations (3, n) of the chain with a cubic spring 1-2 and a quadratic damper 3-ground, DOP853,
-    from rest or from ``initial`` ``[x; v]`` (6,)."""
+                    initial: np.ndarray | None = None, k2: float = 0.0) -> np.ndarray:
+    """Accelerations (3, n) of the chain with a spring ``k2 d^2 + k3 d^3`` 1-2 and a quadratic damper
+    3-ground, DOP853, from rest or from ``initial`` ``[x; v]`` (6,)."""
     minv = 1.0 / MASSES
 
     def rhs(t, z):
@@ -52,7 +52,8 @@ def _scipy_response(k3: float, c2: float, amplitude: float, fs: float, n: int,
         f = np.zeros(3)
         f[0] = _sweep(np.array([t]), amplitude)[0]
         d = x[0] - x[1]
-        nl = np.array([k3 * d**3, -k3 * d**3, c2 * v[2] * abs(v[2])])
+        spring = k2 * d**2 + k3 * d**3
+        nl = np.array([spring, -spring, c2 * v[2] * abs(v[2])])
         return np.concatenate([v, minv * (f - STIFFNESS @ x - DAMPING @ v - nl)])
 
     t = np.arange(n) / fs
@@ -92,6 +93,25 @@ def test_localised_simulator_matches_scipy_dop853_with_a_cubic_spring_and_a_quad
     effect = np.linalg.norm(band_limit(reference - linear_reference, fs, band)) / np.linalg.norm(measured)
     error = np.linalg.norm(simulated - measured) / np.linalg.norm(measured)
     assert effect > 0.2  # the nonlinearity changes the response by more than 20 %
+    assert error < 1e-3  # ten times below the 1 % noise of a campaign
+
+
+def test_localised_simulator_keeps_the_static_offset_of_an_even_law():
+    """A quadratic spring (an even law) has a mean force; the joint's static offset changes the force
+    it makes, so the solver's static line must be the static compliance, not zero (which left 2.2e-2,
+    twice a campaign's noise, on this record). Against DOP853 at rtol 1e-10."""
+    fs, n, band = 200.0, 3000, (3.0, 30.0)
+    k2 = 3.0e5  # k2 d^2 reaches a third of the 1-2 spring's linear force
+    force = _sweep(np.arange(n) / fs, 20.0)
+    reference = _scipy_response(0.0, 0.0, 20.0, fs, n, k2=k2)
+    linear_reference = _scipy_response(0.0, 0.0, 20.0, fs, n)
+    model = StructuralModel(np.diag(MASSES), STIFFNESS, dof_labels=LABELS, damping=DAMPING)
+    run = _run(reference, force, fs, band)
+    simulated = LocalisedSimulator(model, [run], band).simulate([PolynomialSpring(3, [0, 1], [2], [k2])])[0]
+    measured = band_limit(reference, fs, band)
+    effect = np.linalg.norm(band_limit(reference - linear_reference, fs, band)) / np.linalg.norm(measured)
+    error = np.linalg.norm(simulated - measured) / np.linalg.norm(measured)
+    assert effect > 0.1
     assert error < 1e-3  # ten times below the 1 % noise of a campaign
 
 

@@ -21,10 +21,17 @@ band's top), and the named effect is evaluated on the same lines. The quadratic 
 - it removes at least ``MIN_EXPLAINED`` of the residual power there: a harmonic a spectrum shows;
 - and ``k2 d^2 + k3 d^3`` costs less than the named effect on both sets of lines together.
 
+The fits weigh each channel's rows on the harmonic lines as its rows in the band (by the band's
+measured norm): one output error over band and lines, which identifies ``k2`` from the second
+harmonic and ``k3`` from the band. A significant test names that fit, refined to the workflow's
+iteration count. The solver keeps the static line (:mod:`~torchnnm.diagnose.localised`): the even
+term's mean force offsets the joint.
+
 Measured figures are in ``notes/issue-14.md`` (session 12).
 """
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -119,6 +126,19 @@ def _deformation_scale(model: StructuralModel, runs: Sequence[MeasuredRun], loca
     return max(scales) if scales else None
 
 
+def _band_weights(runs: Sequence[MeasuredRun], main_runs: Sequence[MeasuredRun], config: SimulationConfig
+                  ) -> np.ndarray:
+    """Per row of the harmonic lines' weighted residual: the channel's measured norm there over its norm
+    in the band (the same runs and channels, in the same order)."""
+    parts = []
+    for run, main in zip(runs, main_runs):
+        start = int(round(config.transient * run.sample_rate))
+        own = np.linalg.norm(run.response[:, start:], axis=1)
+        band = np.linalg.norm(main.response[:, start:], axis=1)
+        parts.append(np.repeat(own / np.maximum(band, 1e-300), run.n_samples - start))
+    return np.concatenate(parts)
+
+
 def _connection_stiffness(model: StructuralModel, location: Location) -> float:
     """``|b' K b|`` [N/m] of the location's first connection: the force scale of its deformation."""
     b = location.vector(model)
@@ -137,6 +157,7 @@ def check_even_term(
     config: SimulationConfig,
     *,
     max_iterations: int,
+    final_iterations: int,
 ) -> EvenTermCheck | None:
     """The second-harmonic test at ``location`` for the ``named`` effect's elements (module docstring).
 
@@ -144,6 +165,8 @@ def check_even_term(
         deformation scale at ``location``)
     main_residual : added elements -> weighted residual of the estimation runs on the analysis band
         (the fits' residual), with its ``main_segments`` and ``main_pairs`` (run, channel) pairs
+    max_iterations : Levenberg-Marquardt iterations of the test's fits; ``final_iterations`` those of
+        the even fit's refinement when the test is significant (the check's ``fit`` is then that one)
     Returns ``None`` where the test cannot be made: no time-history estimation run, no harmonic lines
     below Nyquist, no measured deformation scale, or simulations that do not converge.
     """
@@ -162,9 +185,14 @@ def check_even_term(
     n_harmonic = harmonic_segments.size
     harmonic_pairs = sum(len(r.channels) for r in runs)
 
+    # The fits see the harmonic lines at their physical weight: each channel's rows scaled like the
+    # band's (by the band's measured norm, not by the lines' own small one), so that the joint fit is
+    # the output error over the band and the lines together. The tests below divide it back out.
+    weight = _band_weights(runs, main_runs, harmonic_config)
+
     def stacked_of(elements: list[AbstractElement]) -> np.ndarray:
         return np.concatenate([main_residual(elements),
-                               weighted_residuals(simulator(elements), runs, harmonic_config).numpy()])
+                               weight * weighted_residuals(simulator(elements), runs, harmonic_config).numpy()])
 
     def polynomial(values: np.ndarray) -> np.ndarray:
         return stacked_of(polynomial_elements(model, location, float(values[0]), float(values[1])))
@@ -200,24 +228,37 @@ def check_even_term(
     if even is None or cubic is None:
         return None
 
+    def lines(residual: np.ndarray) -> np.ndarray:
+        """The harmonic lines' rows at their own normalisation (the gap there)."""
+        return residual[-n_harmonic:] / weight
+
     def harmonic_gap(residual: np.ndarray) -> float:
-        tail = residual[-n_harmonic:]
+        tail = lines(residual)
         return float(np.sqrt(tail @ tail / harmonic_pairs))
 
     # The even term's evidence is the harmonic lines alone (in the band one more coefficient always
     # fits a little better), against the symmetric law that explains them best: the cubic fitted
     # there, or the named effect (whose own third harmonic may fit them better than that fit).
-    symmetric = min((cubic.residual, named_residual), key=lambda r: float(r[-n_harmonic:] @ r[-n_harmonic:]))
-    t_harmonic = paired_t(symmetric[-n_harmonic:], even.residual[-n_harmonic:], harmonic_segments)
-    return EvenTermCheck(band, even, t_harmonic,
-                         paired_t(named_residual, even.residual, segments), harmonic_gap(named_residual),
-                         harmonic_gap(cubic.residual), harmonic_gap(even.residual))
+
+    symmetric = min((cubic.residual, named_residual), key=lambda r: float(lines(r) @ lines(r)))
+    t_harmonic = paired_t(lines(symmetric), lines(even.residual), harmonic_segments)
+    check = EvenTermCheck(band, even, t_harmonic, paired_t(named_residual, even.residual, segments),
+                          harmonic_gap(named_residual), harmonic_gap(cubic.residual), harmonic_gap(even.residual))
+    if check.significant and final_iterations > max_iterations:
+        try:
+            refined = fit_parameters(polynomial, list(even.values), n_pairs=main_pairs + harmonic_pairs,
+                                     segments=segments, max_iterations=final_iterations)
+        except (NotConverged, ElementSpecError):
+            refined = even
+        if refined.status != FitStatus.DIVERGED and refined.cost <= even.cost:
+            check = dataclasses.replace(check, fit=refined)
+    return check
 
 
 def effect_entry(location: Location, fit: FitResult, check: EvenTermCheck, probability: float
                  ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """The report's effect and the updated model's ``[[nonlinearity]]`` tables for ``k2 d^2 + k3 d^3``
-    with the coefficients of ``fit`` (the band's fit after a significant ``check``)."""
+    with the coefficients of ``fit`` (over the band and the harmonic lines, after a significant ``check``)."""
     k2, k3 = (float(v) for v in fit.values)
     effect: dict[str, Any] = {
         "type": EFFECT, "dofs": list(location.labels), "parameters": {"k2": k2, "k3": k3},

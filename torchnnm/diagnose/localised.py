@@ -77,7 +77,7 @@ class _Transfer:
 
     n_fft: int
     omega: np.ndarray  # (F,) [rad/s]
-    inverse_dynamic: np.ndarray  # (F, m, m): modal receptance Dyn(w)^-1, zero on the static line
+    inverse_dynamic: np.ndarray  # (F, m, m): modal receptance Dyn(w)^-1, the static compliance at w = 0
     shapes: np.ndarray  # (n, m) mass-normalised
     omega_modes: np.ndarray  # (m,) [rad/s]
     modal_damping: np.ndarray  # (m, m) Phi' C Phi [1/s]
@@ -100,7 +100,10 @@ def _transfer(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray, n_sa
                + 1j * omega[:, None, None] * modal_damping[None])
     dynamic[0] = np.eye(m)
     inverse_dynamic = np.linalg.inv(dynamic)
-    inverse_dynamic[0] = 0.0  # no static line, like the band-limited measurement
+    # The static line is the static compliance: an even law (k2 d^2) has a mean force, and the offset
+    # it makes changes the force. Rigid-body modes get none (a mean force would drift them away).
+    flexible = omega_modes > 0
+    inverse_dynamic[0] = np.diag(np.where(flexible, 1.0 / np.where(flexible, omega_modes, 1.0) ** 2, 0.0))
     return _Transfer(n_fft, omega, inverse_dynamic, shapes, omega_modes, modal_damping)
 
 

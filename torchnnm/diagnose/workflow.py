@@ -426,14 +426,15 @@ def diagnose(
                 location = choice.hypothesis.location
                 even = even_term.check_even_term(working, campaign, location, added, estimation, residual_of,
                                                  residual_of.segments, residual_of.n_pairs, sim_config,
-                                                 max_iterations=config.shortlist_iterations)
+                                                 max_iterations=config.shortlist_iterations,
+                                                 final_iterations=config.max_iterations)
                 if even is not None:
                     say("name", f"second-harmonic test on {even.band_hz[0]:.3g}-{even.band_hz[1]:.3g} Hz: "
                                 f"k2 d^2 + k3 d^3 is {even.t:.1f} standard errors better there than a symmetric law, "
                                 f"{even.t_named:.1f} better than {choice.hypothesis.type} with the band")
                 if even is not None and even.significant:
-                    # The joint's law is fitted to the band, where the response is (the harmonic lines
-                    # are small, and their fit pulls k3 towards the third harmonic).
+                    # Like every named effect, the law is fitted to the band (from the fit over band
+                    # and lines): the gap a user judges the model by is the band's.
                     def polynomial(values: np.ndarray) -> np.ndarray:
                         return residual_of(even_term.polynomial_elements(working, location, *map(float, values)))
 
