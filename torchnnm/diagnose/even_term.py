@@ -197,18 +197,10 @@ def check_even_term(
     def polynomial(values: np.ndarray) -> np.ndarray:
         return stacked_of(polynomial_elements(model, location, float(values[0]), float(values[1])))
 
-    def fit_from_rest(free: list[int]) -> FitResult | None:
-        """Fit the ``free`` coefficients (0: k2, 1: k3) from one Gauss-Newton step at zero: the response
-        is nearly linear in small coefficients."""
-        force = 0.01 * _connection_stiffness(model, location)
-        probes = np.array([force / scale, force / scale**2])
-        rest = polynomial(np.zeros(2))
-        columns = []
-        for k in free:
-            shifted = np.zeros(2)
-            shifted[k] = probes[k]
-            columns.append((polynomial(shifted) - rest) / probes[k])
-        start = np.linalg.lstsq(np.stack(columns, axis=1), -rest, rcond=None)[0]
+    def fit_from_rest(free: list[int], rest: np.ndarray, columns: list[np.ndarray]) -> FitResult | None:
+        """Fit the ``free`` coefficients (0: k2, 1: k3) from one Gauss-Newton step at zero (the response
+        is nearly linear in small coefficients); ``columns``: the residual's slope in each of them there."""
+        start = np.linalg.lstsq(np.stack([columns[k] for k in free], axis=1), -rest, rcond=None)[0]
         start = np.where(start == 0.0, probes[free], start)
 
         def residual(values: np.ndarray) -> np.ndarray:
@@ -220,9 +212,13 @@ def check_even_term(
                              max_iterations=max_iterations)
         return None if fit.status == FitStatus.DIVERGED else fit
 
+    force = 0.01 * _connection_stiffness(model, location)
+    probes = np.array([force / scale, force / scale**2])  # coefficients making 1 % of the linear force
     try:
         named_residual = stacked_of(list(named))
-        even, cubic = fit_from_rest([0, 1]), fit_from_rest([1])
+        rest = polynomial(np.zeros(2))
+        columns = [(polynomial(probes * (np.arange(2) == k)) - rest) / probes[k] for k in range(2)]
+        even, cubic = fit_from_rest([0, 1], rest, columns), fit_from_rest([1], rest, columns)
     except (NotConverged, ElementSpecError):
         return None
     if even is None or cubic is None:
