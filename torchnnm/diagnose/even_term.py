@@ -111,6 +111,14 @@ class EvenTermCheck:
     def significant(self) -> bool:
         return self.t >= EVEN_TERM_T and self.explained >= MIN_EXPLAINED and self.t_named > 0.0
 
+    def note(self, named: str) -> str:
+        """The decision's sentence for a significant test that replaced the ``named`` effect type."""
+        return (f"the second-harmonic test: on the unexcited lines {self.band_hz[0]:.3g}-{self.band_hz[1]:.3g} Hz "
+                f"above the band, k2 d^2 + k3 d^3 (fitted there and in the band) is {self.t:.1f} standard errors "
+                f"(>= {EVEN_TERM_T:g}) better than the better of the cubic alone and {named} (removing "
+                f"{100 * self.explained:.0f} % of the residual power there), and over both {self.t_named:.1f} "
+                f"better than {named}: the joint is asymmetric, named {EFFECT}")
+
     def as_dict(self) -> dict[str, Any]:
         return {"band_hz": list(self.band_hz), "k2": float(self.fit.values[0]), "k3": float(self.fit.values[1]),
                 "t_over_symmetric": self.t, "t_over_named": self.t_named, "threshold": EVEN_TERM_T,
@@ -249,6 +257,23 @@ def check_even_term(
         if refined.status != FitStatus.DIVERGED and refined.cost <= even.cost:
             check = dataclasses.replace(check, fit=refined)
     return check
+
+
+def fit_on_band(model: StructuralModel, location: Location, check: EvenTermCheck,
+                band_residual: Callable[[list[AbstractElement]], np.ndarray], n_pairs: int, segments: np.ndarray,
+                *, max_iterations: int) -> FitResult:
+    """``k2, k3`` refitted on the analysis band alone from ``check``'s fit over band and lines, like every
+    named effect (the gap a user judges the model by is the band's); ``check.fit`` if the refit diverges.
+
+    band_residual : added elements -> weighted residual of the estimation runs on the band, with its
+        ``n_pairs`` (run, channel) pairs and ``segments``
+    """
+    def residual(values: np.ndarray) -> np.ndarray:
+        return band_residual(polynomial_elements(model, location, float(values[0]), float(values[1])))
+
+    fit = fit_parameters(residual, list(check.fit.values), n_pairs=n_pairs, segments=segments,
+                         max_iterations=max_iterations)
+    return check.fit if fit.status == FitStatus.DIVERGED else fit
 
 
 def effect_entry(location: Location, fit: FitResult, check: EvenTermCheck, probability: float

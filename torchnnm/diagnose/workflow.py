@@ -433,24 +433,11 @@ def diagnose(
                                 f"k2 d^2 + k3 d^3 is {even.t:.1f} standard errors better there than a symmetric law, "
                                 f"{even.t_named:.1f} better than {choice.hypothesis.type} with the band")
                 if even is not None and even.significant:
-                    # Like every named effect, the law is fitted to the band (from the fit over band
-                    # and lines): the gap a user judges the model by is the band's.
-                    def polynomial(values: np.ndarray) -> np.ndarray:
-                        return residual_of(even_term.polynomial_elements(working, location, *map(float, values)))
-
-                    final = fit_parameters(polynomial, even.fit.values, n_pairs=residual_of.n_pairs,
-                                           segments=residual_of.segments, max_iterations=config.max_iterations)
-                    if final.status == FitStatus.DIVERGED:
-                        final = even.fit
+                    final = even_term.fit_on_band(working, location, even, residual_of, residual_of.n_pairs,
+                                                  residual_of.segments, max_iterations=config.max_iterations)
                     added = even_term.polynomial_elements(working, location, *(float(v) for v in final.values))
                     effect, tables = even_term.effect_entry(location, final, even, choice.probability)
-                    even_note = (f"; then the second-harmonic test: on the unexcited lines {even.band_hz[0]:.3g}-"
-                                 f"{even.band_hz[1]:.3g} Hz above the band, k2 d^2 + k3 d^3 (fitted there and in the "
-                                 f"band) is {even.t:.1f} standard errors (>= {even_term.EVEN_TERM_T:g}) better than the "
-                                 f"better of the cubic alone and {choice.hypothesis.type} (removing "
-                                 f"{100 * even.explained:.0f} % of the residual power there), "
-                                 f"and over both {even.t_named:.1f} better than {choice.hypothesis.type}: "
-                                 "the joint is asymmetric, named quadratic_stiffness")
+                    even_note = "; then " + even.note(choice.hypothesis.type)
             tie_note = ("" if len(ties) == 1 else
                         f"; tied within {TIE_T:g} standard errors with " + ", ".join(
                             f"{c.hypothesis.type}@{c.hypothesis.location.name if c.hypothesis.location else c.hypothesis.mode}"
