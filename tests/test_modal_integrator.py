@@ -62,6 +62,22 @@ def test_second_order_convergence_to_torchdiffeq(chain, orbit):
         assert 3.5 < coarse[1] / fine[1] < 4.5
 
 
+def test_the_composition_converges_at_fourth_order_to_torchdiffeq(chain, orbit):
+    """Suzuki's composition of the Strang step: the error falls by 16 per halving of the step
+    (measured 15.0 and 15.8), outputs between steps included."""
+    z0, period, reference = orbit
+    order, errors = 4, []
+    for count in (32, 64, 128):
+        result = ModalSplittingIntegrator(steps_per_period=count, order=order).propagate(
+            chain, z0, period, tangents=torch.eye(6, dtype=F64), fractions=(0.3, 1.0))
+        errors.append(((result.states - reference.states).abs().max().item(),
+                       (result.tangents - reference.tangents).abs().max().item()))
+        print(f"order {order}, {count} steps: state error {errors[-1][0]:.3e}, monodromy error {errors[-1][1]:.3e}")
+    for coarse, fine in zip(errors, errors[1:]):
+        for before, after in zip(coarse, fine):
+            assert 0.7 * 2**order < before / after < 1.3 * 2**order
+
+
 def test_linear_model_is_integrated_exactly():
     mass = torch.diag(torch.tensor([2.0, 1.0], dtype=F64))
     stiffness = torch.tensor([[5.0, -2.0], [-2.0, 3.0]], dtype=F64)
@@ -82,10 +98,10 @@ def test_linear_model_is_integrated_exactly():
     assert again.states.shape == (1, 4)
 
 
-@pytest.mark.parametrize("cutoff_hz", [None, 0.5])
-def test_tangents_are_the_derivative_of_the_discrete_map(chain, orbit, cutoff_hz):
+@pytest.mark.parametrize("cutoff_hz, order", [(None, 2), (0.5, 2), (None, 4), (0.5, 4)])
+def test_tangents_are_the_derivative_of_the_discrete_map(chain, orbit, cutoff_hz, order):
     z0, period, _ = orbit
-    integrator = ModalSplittingIntegrator(steps_per_period=64, cutoff_hz=cutoff_hz)
+    integrator = ModalSplittingIntegrator(steps_per_period=64 // order, cutoff_hz=cutoff_hz, order=order)
     result = integrator.propagate(chain, z0, period, tangents=torch.eye(6, dtype=F64))
     step = 1e-6
     columns = []
@@ -127,6 +143,8 @@ def test_registry_and_invalid_options(chain):
         ModalSplittingIntegrator(max_step_phase=4.0)
     with pytest.raises(ValueError, match="cutoff_hz"):
         ModalSplittingIntegrator(cutoff_hz=-1.0)
+    with pytest.raises(ValueError, match="order must be 2 or 4"):
+        ModalSplittingIntegrator(order=3)
 
     class Damper(AbstractElement):
         type_name = "test_damper"
@@ -215,3 +233,47 @@ def test_parameter_tangents_are_the_derivative_of_the_discrete_map(orbit, cutoff
     for row, unit in enumerate(((1.0, 0.0), (0.0, 1.0))):
         expected = (4 * central(unit, 5e-4) - central(unit, 1e-3)) / 3
         assert (got[row] - expected).abs().max() <= 1e-6 * expected.abs().max()
+
+
+def test_the_trivial_floquet_pair_follows_the_maps_own_flow_direction():
+    """Periodic orbits of the 32- and 64-step maps of the 3-DOF chain at 1 J (1.27 % above the
+    linear frequency). Deflated along the map's own flow direction (``velocity_end``, a
+    fourth-order central difference of the discrete orbit), the trivial multiplier pair's drift
+    falls faster than the map's second-order error (measured 1.1e-6 -> 9.5e-8); along the model's
+    vector field it falls with that error, by 4 (1.2e-5 -> 3.3e-6). The family direction is a
+    central difference of orbits at 1 +- 1e-4 J."""
+    from torchnnm.continuation import linear_mode_start
+    from torchnnm.floquet import FloquetConfig, floquet_analysis
+    from torchnnm.flow import Flow
+    from torchnnm.integrators.base import state_scale
+    from torchnnm.newton import NewtonConfig, UnknownScaling, correct
+    from torchnnm.shooting import ShootingProblem, VelocityPhase
+
+    mass = torch.diag(torch.tensor([1.0, 2.0, 1.5], dtype=F64))
+    stiffness = torch.tensor([[3.0, -1.0, 0.0], [-1.0, 2.5, -1.2], [0.0, -1.2, 40.0]], dtype=F64)
+    model = StructuralModel(mass, stiffness, [CubicSpring(3, [0, 1], 2.0), CubicSpring(3, [2], -0.5)])
+    start = linear_mode_start(model, 1)
+    drifts = []
+    for steps in (32, 64):
+        problem = ShootingProblem(Flow(model, ModalSplittingIntegrator(steps_per_period=steps)),
+                                  VelocityPhase(start.phase_dof, model.n_dofs))
+        z0, period, orbits = start.z0, start.period, {}
+        for energy in (0.1, 0.3, 0.6, 1.0 - 1e-4, 1.0, 1.0 + 1e-4):  # a walk up the branch
+            scaling = UnknownScaling(state_scale(model, z0, period), period)
+            guess = z0 * math.sqrt(energy / float(model.energy(z0)))
+            result = correct(problem, guess, period, scaling=scaling,
+                             config=NewtonConfig(tol=1e-13, max_iterations=30), energy=energy)
+            assert result.converged
+            z0, period, orbits[energy] = result.evaluation.z0, result.evaluation.period, result.evaluation
+        orbit = orbits[1.0]
+        family = orbits[1.0 + 1e-4].z0 - orbits[1.0 - 1e-4].z0
+        own = floquet_analysis(model, orbit.z0, orbit.flow.monodromy, family, flow_direction=orbit.flow.velocity_end)
+        field = floquet_analysis(model, orbit.z0, orbit.flow.monodromy, family)
+        drifts.append((own.trivial_drift, field.trivial_drift))
+        print(f"{steps} steps: f / f_linear = {start.period / period:.5f}, trivial drift {own.trivial_drift:.2e} "
+              f"along velocity_end, {field.trivial_drift:.2e} along the vector field")
+    assert start.period / period > 1.01
+    (own_coarse, field_coarse), (own_fine, field_fine) = drifts
+    assert own_coarse / own_fine > 8.0  # faster than second order
+    assert 3.0 < field_coarse / field_fine < 5.0  # second order
+    assert own_fine < 1e-2 * FloquetConfig().drift_tol

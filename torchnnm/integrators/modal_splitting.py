@@ -14,6 +14,9 @@ et al. 1992)
     p <- p - h/2 F(q);  (q, p) <- exact rotation by Omega h;  p <- p - h/2 F(q),
 
 symmetric, symplectic and second order; consecutive half kicks share one force evaluation.
+``order = 4`` composes it (Suzuki 1990): a step is five Strang steps of lengths
+``(g, g, 1 - 4 g, g, g) h`` with ``g = 1 / (4 - 4^(1/3))``, which keeps the map symmetric and
+symplectic and makes it fourth order; one step then costs 5 kicks.
 
 Step resonance. The impulse method is unstable where ``omega h`` is near a multiple of pi
 (Garcia-Archilla, Sanz-Serna & Skeel 1999). Two remedies, both exact for the linear part:
@@ -48,6 +51,17 @@ _FIXED_POINT_ITERATIONS = 12
 # kicks per block of the tangent propagation: the (m, 2n) tangents are read and updated once per
 # block in two matrix products instead of four memory-bound passes per kick
 _TANGENT_BLOCK = 32
+
+
+def composition(order: int) -> tuple[float, ...]:
+    """Substep lengths, as fractions of one step, of the symmetric composition of order ``order``
+    (2 or 4) of the Strang step (Suzuki's fractal, module docstring); they sum to one."""
+    if order == 2:
+        return (1.0,)
+    if order == 4:
+        g = 1.0 / (4.0 - 4.0 ** (1.0 / 3.0))
+        return (g, g, 1.0 - 4.0 * g, g, g)
+    raise ValueError(f"order must be 2 or 4, got {order}")
 
 
 @dataclass(frozen=True)
@@ -118,6 +132,7 @@ class _Kick:
         static = ~dynamic
         self.condensed = bool(static.any())
         # force on the dynamic modes per unit element force (m_e, n)
+        self.dynamic = dynamic
         self.coupling_dynamic = data.coupling * dynamic
         # quasi-static response of the condensed modes per unit element force: q_s = -s @ response
         safe = torch.where(static, data.omega, torch.ones_like(data.omega))
@@ -128,7 +143,10 @@ class _Kick:
         kinds: dict[type, list[int]] = {}
         for column, element in enumerate(data.elements):
             kinds.setdefault(type(element), []).append(column)
-        self.groups = [(kind, columns, [data.elements[c] for c in columns]) for kind, columns in kinds.items()]
+        self.groups = [(columns, kind.stacked_law_function([data.elements[c] for c in columns]))
+                       for kind, columns in kinds.items()]
+        self.law_calls = 0
+        self._correction: torch.Tensor | None = None
 
     def law(self, d: torch.Tensor, *, with_stiffness: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Element forces ``s(d)`` and, if asked, stiffnesses ``s'(d)``, each ``(..., m_e)``."""
@@ -144,13 +162,14 @@ class _Kick:
 
     def _forces(self, d: torch.Tensor) -> torch.Tensor:
         """``s(d)`` ``(..., m_e)``, one :meth:`~ConnectionElement.stacked_law` call per element class."""
+        self.law_calls += 1
         rate = torch.zeros_like(d)
         if len(self.groups) == 1:
-            ((kind, _, members),) = self.groups
-            return kind.stacked_law(members, d, rate)
+            ((_, law),) = self.groups
+            return law(d, rate)
         force = torch.empty_like(d)
-        for kind, columns, members in self.groups:
-            force[..., columns] = kind.stacked_law(members, d[..., columns], rate[..., columns])
+        for columns, law in self.groups:
+            force[..., columns] = law(d[..., columns], rate[..., columns])
         return force
 
     def deformation(self, reach: torch.Tensor, guess: torch.Tensor, *, with_stiffness: bool):
@@ -193,13 +212,17 @@ class _Kick:
             d = d - torch.linalg.solve(jacobian, residual.unsqueeze(-1)).squeeze(-1)
         return d
 
-    def __call__(self, q: torch.Tensor, guess: torch.Tensor | None, *, with_stiffness: bool):
+    def __call__(self, q: torch.Tensor, *, with_stiffness: bool):
         """Modal force ``(..., n)`` (zero on condensed modes), the deformation ``d`` and the
-        element forces and stiffnesses at it; ``q`` holds the free parts of condensed modes."""
+        element forces and stiffnesses at it; ``q`` holds the free parts of condensed modes.
+
+        The deformation is solved from the previous call's condensed correction ``reach - d``,
+        which changes far less from kick to kick than ``d`` itself."""
         self.evaluations += 1
         reach = q @ self.data.coupling.T
-        d, force, stiffness = self.deformation(reach, reach if guess is None else guess,
-                                               with_stiffness=with_stiffness)
+        guess = reach if self._correction is None else reach - self._correction
+        d, force, stiffness = self.deformation(reach, guess, with_stiffness=with_stiffness)
+        self._correction = reach - d
         return force @ self.coupling_dynamic, d, force, stiffness
 
     def flexibility_effect(self, forces: torch.Tensor) -> torch.Tensor:
@@ -249,11 +272,17 @@ def _propagate_tangents(
     stiffness (with the condensation) and ``G_k`` ``(m_e, 2n)`` the kick in the rotating frame. In a block
     of kicks starting from ``U_s``, ``U_s M_j`` for all of them is one product, the updates of earlier
     kicks of the block enter through the small ``G_i M_j``, and ``U_s`` is updated once at the end.
+
+    Condensed modes receive no kick: their columns of ``U`` keep their start values, so only the
+    dynamic columns are updated, and the condensed ones enter the deformation through one product
+    with the start values (which are fixed).
     """
-    coupling, dynamic = kick.data.coupling, kick.coupling_dynamic
+    coupling = kick.data.coupling
     m, n = dq.shape
     m_e = coupling.shape[0]
-    u = torch.cat([dq, dp], dim=-1)
+    kicked = torch.cat([kick.dynamic, kick.dynamic])  # (2n,) columns of U that kicks change
+    u_full = torch.cat([dq, dp], dim=-1)
+    u, u_fixed = u_full[:, kicked], u_full[:, ~kicked]
     for start in range(0, len(times), _TANGENT_BLOCK):
         block = slice(start, start + _TANGENT_BLOCK)
         cos, sin_over, _ = _rotations(omega, times[block])
@@ -261,10 +290,12 @@ def _propagate_tangents(
         reach_map = torch.cat([coupling * cos.unsqueeze(1), coupling * sin_over.unsqueeze(1)], dim=-1)
         reach_map = reach_map.reshape(size * m_e, 2 * n).T  # (2n, b m_e), columns per kick then element
         w = weights[block].reshape(size, 1, 1)
-        update = torch.cat([w * dynamic * sin_over.unsqueeze(1), -w * dynamic * cos.unsqueeze(1)], dim=-1)
-        update = update.reshape(size * m_e, 2 * n)  # (b m_e, 2n)
-        reach_start = u @ reach_map
-        interaction = update @ reach_map
+        update = torch.cat([w * sin_over.unsqueeze(1), -w * cos.unsqueeze(1)], dim=-1) * coupling.repeat(1, 2)
+        update = update.reshape(size * m_e, 2 * n)[:, kicked]  # (b m_e, 2n_D)
+        reach_start = u @ reach_map[kicked]
+        if u_fixed.shape[1]:
+            reach_start += u_fixed @ reach_map[~kicked]
+        interaction = update @ reach_map[kicked]
         forces = torch.empty(m, size * m_e, dtype=u.dtype)
         for j in range(size):
             columns = slice(j * m_e, (j + 1) * m_e)
@@ -279,8 +310,9 @@ def _propagate_tangents(
                 forces[:, columns] = kick.tangent_deformation(reach - kick.flexibility_effect(direct),
                                                               k_stiffness) * k_stiffness + direct
         u.addmm_(forces, update)
+    u_full[:, kicked] = u
     cos, sin_over, omega_sin = _rotation(omega, float(times[-1]))
-    u_q, u_p = u.split(n, dim=-1)
+    u_q, u_p = u_full.split(n, dim=-1)
     return cos * u_q + sin_over * u_p, cos * u_p - omega_sin * u_q
 
 
@@ -306,16 +338,21 @@ class ModalSplittingIntegrator(AbstractIntegrator):
     max_step_phase : largest ``omega h`` [rad] allowed for a dynamically integrated mode; the step
         count is raised to respect it (keeps clear of step resonance at ``omega h = pi``)
     cutoff_hz : modes above this frequency [Hz] are condensed statically (None: none is)
+    order : 2 (the Strang step) or 4 (its composition, module docstring; a step costs 5 kicks);
+        the error falls by ``2^order`` when the step count doubles
     """
 
     name = "modal_splitting"
     steps_per_period: int = 256
     max_step_phase: float = 1.0
     cutoff_hz: float | None = None
+    order: int = 2
 
     def __post_init__(self) -> None:
         if self.steps_per_period < 1:
             raise ValueError(f"steps_per_period must be >= 1, got {self.steps_per_period}")
+        if self.order not in (2, 4):
+            raise ValueError(f"order must be 2 or 4, got {self.order}")
         if not 0 < self.max_step_phase < math.pi:
             raise ValueError(f"max_step_phase must be in (0, pi), got {self.max_step_phase}")
         if self.cutoff_hz is not None and not self.cutoff_hz > 0:
@@ -325,7 +362,8 @@ class ModalSplittingIntegrator(AbstractIntegrator):
         """Steps used over ``period`` [s] for ``model``."""
         data = _modal_data(model)
         omega = data.omega[self._dynamic(data)]
-        needed = math.ceil(float(omega.max()) * period / self.max_step_phase) if len(omega) else 1
+        longest = max(abs(length) for length in composition(self.order))
+        needed = math.ceil(longest * float(omega.max()) * period / self.max_step_phase) if len(omega) else 1
         return max(self.steps_per_period, needed)
 
     def _dynamic(self, data: _ModalData) -> torch.Tensor:
@@ -395,41 +433,43 @@ class ModalSplittingIntegrator(AbstractIntegrator):
                         dq = dq + _parameter_forcing(data, parameters, (q @ data.coupling.T).unsqueeze(0))[0] \
                             @ kick.response
                 q = q + force @ kick.response
-            cos, sin_over, omega_sin = _rotation(data.omega, step)
-            half = 0.5 * step
-            modal_force, d, force, stiffness = kick(q, None, with_stiffness=with_tangents)
+            lengths = [fraction * step for fraction in composition(self.order)]
+            substeps = [(0.5 * length, *_rotation(data.omega, length)) for length in lengths]
+            modal_force, d, force, stiffness = kick(q, with_stiffness=with_tangents)
             stiffnesses, deformations = [stiffness], [d]
-            outputs = []
+            outputs, before_end = [], []
             done = 0
             for fraction in values:
                 target = fraction * steps
                 whole = min(steps, int(math.floor(target + 1e-9)))
                 while done < whole:
-                    if done == steps - 1:
-                        before_last = self._physical(kick, data, q, p, force)
-                    p = p - half * modal_force
-                    q, p = cos * q + sin_over * p, cos * p - omega_sin * q
-                    modal_force, d, force, stiffness = kick(q, d, with_stiffness=with_tangents)
-                    p = p - half * modal_force
+                    if done >= steps - 2:
+                        before_end.append(self._physical(kick, data, q, p, force))
+                    for half, cos, sin_over, omega_sin in substeps:
+                        p = p - half * modal_force
+                        q, p = cos * q + sin_over * p, cos * p - omega_sin * q
+                        modal_force, d, force, stiffness = kick(q, with_stiffness=with_tangents)
+                        p = p - half * modal_force
+                        stiffnesses.append(stiffness)
+                        deformations.append(d)
                     done += 1
-                    stiffnesses.append(stiffness)
-                    deformations.append(d)
                 remainder = (target - whole) * step
                 if remainder > 1e-9 * step:
-                    outputs.append(self._partial(kick, data, (q, p, modal_force, d), remainder))
+                    outputs.append(self._partial(kick, data, (q, p, modal_force, d),
+                                                 [remainder * c for c in composition(self.order)]))
                 else:
                     outputs.append(self._physical(kick, data, q, p, force))
             # the discrete orbit's time derivative at t = period: central difference over the
             # steps before and after it (the vector field itself misses the discrete map's
-            # quasi-static error of the stiff modes, by up to 40 % of g on the aircraft)
-            after_last = self._partial(kick, data, (q, p, modal_force, d), step)
-            velocity_end = (after_last - before_last) / (2.0 * step)
+            # quasi-static error of the stiff modes, by up to 40 % of g on the aircraft), over
+            # two steps each side: the trivial Floquet pair's drift is that of this difference
+            velocity_end = self._end_velocity(kick, data, (q, p, modal_force, d), before_end, lengths, step)
             images = None
             if with_tangents:
-                # kicks at every grid time, the first and last of half length
-                times = torch.arange(steps + 1, dtype=z0.dtype) * step
-                weights = torch.full((steps + 1,), step, dtype=z0.dtype)
-                weights[[0, -1]] = half
+                # a kick at every substep's end; its length is the mean of the substeps beside it
+                spans = torch.tensor(lengths * steps, dtype=z0.dtype)
+                times = torch.cat([spans.new_zeros(1), torch.cumsum(spans, 0)])
+                weights = 0.5 * (torch.cat([spans.new_zeros(1), spans]) + torch.cat([spans, spans.new_zeros(1)]))
                 forcing = _parameter_forcing(data, parameters, torch.stack(deformations)) if parameters else None
                 dq, dp = _propagate_tangents(kick, data.omega, dq, dp, times, weights,
                                              torch.stack(stiffnesses), forcing)
@@ -451,13 +491,25 @@ class ModalSplittingIntegrator(AbstractIntegrator):
             q = q - force @ kick.response
         return torch.cat([q @ data.shapes.T, p @ data.shapes.T], dim=-1)
 
-    def _partial(self, kick: _Kick, data: _ModalData, state: tuple, length: float) -> torch.Tensor:
-        """State after one extra splitting step of ``length`` [s] from a grid state (output only;
-        the grid, and so the map over the full period, does not depend on the output times)."""
+    def _end_velocity(self, kick: _Kick, data: _ModalData, state: tuple, before: list[torch.Tensor],
+                      lengths: Sequence[float], step: float) -> torch.Tensor:
+        """``dz/dt`` at the last grid state ``state`` from the grid states ``before`` it (the last
+        two, or one when there is one step) and the steps after it: the central difference of
+        fourth order (of second order with one step)."""
+        after = [self._partial(kick, data, state, lengths)]
+        if len(before) < 2:
+            return (after[0] - before[-1]) / (2.0 * step)
+        after.append(self._partial(kick, data, state, list(lengths) * 2))
+        return (8.0 * (after[0] - before[-1]) - (after[1] - before[-2])) / (12.0 * step)
+
+    def _partial(self, kick: _Kick, data: _ModalData, state: tuple, lengths: Sequence[float]) -> torch.Tensor:
+        """State after Strang substeps of ``lengths`` [s] from a grid state (output only; the grid,
+        and so the map over the full period, does not depend on the output times)."""
         q, p, modal_force, d = state
-        cos, sin_over, omega_sin = _rotation(data.omega, length)
-        p = p - 0.5 * length * modal_force
-        q, p = cos * q + sin_over * p, cos * p - omega_sin * q
-        modal_force, _, force, _ = kick(q, d, with_stiffness=False)
-        p = p - 0.5 * length * modal_force
+        for length in lengths:
+            cos, sin_over, omega_sin = _rotation(data.omega, length)
+            p = p - 0.5 * length * modal_force
+            q, p = cos * q + sin_over * p, cos * p - omega_sin * q
+            modal_force, d, force, _ = kick(q, with_stiffness=False)
+            p = p - 0.5 * length * modal_force
         return self._physical(kick, data, q, p, force)
