@@ -165,3 +165,49 @@ def test_no_event_on_an_exactly_linear_branch():
     linear_hz = float(np.sqrt(np.linalg.eigvalsh(stiffness)[0])) / (2 * np.pi)
     assert max(abs(p.freq_hz / linear_hz - 1.0) for p in points) < 1e-12
     assert [e for p in points for e in p.events] == []
+
+
+def test_a_krein_collision_is_located_on_its_discriminant_against_the_closed_form():
+    """Two oscillators of opposite Krein signature, ``H = w1 (q1^2 + p1^2) / 2 - w2 (q2^2 + p2^2) / 2
+    + s q1 q2``: the eigenvalues ``l`` of the flow satisfy ``(l^2 + w1^2)(l^2 + w2^2) + w1 w2 s^2 = 0``,
+    so the multipliers ``exp(l T)`` collide on the unit circle and leave it as a quadruplet at
+    ``s* = |w1^2 - w2^2| / (2 sqrt(w1 w2))``. The Krein discriminant passes zero there linearly,
+    so the collision is located to ``locate_tol`` in fewer probes than halving the bracket on the
+    multiplier count would take."""
+    from scipy.linalg import expm
+
+    from torchnnm.events import DetectionConfig, Probe, krein_discriminant, shrink_bracket
+    from torchnnm.floquet import FloquetResult
+
+    w1, w2, period = 1.0, 1.2, 1.0
+    collision = abs(w1**2 - w2**2) / (2 * np.sqrt(w1 * w2))
+    low, high = 0.5 * collision, 1.5 * collision
+
+    def probe(sigma: float) -> Probe:
+        s = low + sigma * (high - low)
+        rate = np.array([[0, w1, 0, 0], [-w1, 0, -s, 0], [0, 0, 0, -w2], [-s, 0, w2, 0]], dtype=float)
+        multipliers = np.linalg.eigvals(expm(rate * period))
+        multipliers = multipliers[np.lexsort((np.abs(multipliers), np.angle(multipliers)))]
+        outside = (np.abs(multipliers) > 1 + 1e-9) & (np.abs(multipliers.imag) > 1e-12)
+        floquet = FloquetResult(multipliers, np.ones(2, dtype=complex), 0.0, 0, 0, int(outside.sum()), True)
+        return Probe(energy=s, freq_hz=1.0, period=period, arclength=sigma, energy_slope=1.0, period_slope=1.0,
+                     floquet=floquet, z0=torch.zeros(2), tangent=torch.zeros(3), y=torch.tensor([sigma]))
+
+    a, b = probe(0.0), probe(1.0)
+    assert (a.floquet.n_complex, b.floquet.n_complex) == (0, 2)
+    assert krein_discriminant(a, 0.0) < 0 < krein_discriminant(b, float(np.angle(b.floquet.multipliers).max()))
+    probes = []
+
+    def probe_at(sigma: float, guess: torch.Tensor, with_floquet: bool) -> Probe:
+        probes.append(sigma)
+        return probe(sigma)
+
+    config = DetectionConfig()
+    bracket = shrink_bracket("ns", a, b, 0.0, 1.0, probe_at, scale=1.0, config=config)
+    located = low + 0.5 * (bracket.low + bracket.high) * (high - low)
+    print(f"collision at s = {located:.9f} (closed form {collision:.9f}) after {len(probes)} probes")
+    assert bracket.status == "located"
+    assert bracket.high - bracket.low <= config.locate_tol
+    assert bracket.low_probe.floquet.n_complex == 0 and bracket.high_probe.floquet.n_complex == 2
+    assert abs(located - collision) <= config.locate_tol * (high - low)
+    assert len(probes) < np.log2(1.0 / config.locate_tol)

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
+import scipy.optimize
 import torch
 
 from .floquet import FloquetResult
@@ -46,9 +47,11 @@ class DetectionConfig:
         multiplier pairs of the linear modes up to this frequency ratio to the NNM (0: no watch)
     resonance_coupling_tol : ... and only those that receive at least this share (relative to the
         largest) of the nonlinear force of the branch's first orbit
-    ns_locate_tol : ``locate_tol`` of Neimark-Sacker events (Krein collisions): they are bisected
-        on the multiplier count, each halving costs a corrected point with its multipliers, and no
-        branch is switched there (on the aircraft a 1e-5 bracket took ~15 halvings per event)
+    ns_locate_tol : ``locate_tol`` of Neimark-Sacker events (Krein collisions) whose colliding
+        pair cannot be followed (:func:`krein_angle`): they are bisected on the multiplier count,
+        each halving costs a corrected point with its multipliers, and no branch is switched there
+        (on the aircraft a 1e-5 bracket took ~15 halvings per event); a followed pair has a smooth
+        test function and is located to ``locate_tol``
     """
 
     enabled: bool = True
@@ -166,12 +169,50 @@ def detect(a: Probe, b: Probe) -> list[str]:
     return kinds
 
 
-def _smooth_value(kind: str, probe: Probe) -> float | None:
+def krein_angle(a: Probe, b: Probe) -> float | None:
+    """Angle [rad] in ``(0, pi)`` of the multiplier pair that left (or returned to) the unit circle
+    as a complex quadruplet between ``a`` and ``b``: that of the outside multiplier, at the end
+    where the quadruplet is off the circle, farthest from every outside multiplier at the other
+    end. ``None`` unless exactly one quadruplet changed (the count changed by 2)."""
+    assert a.floquet is not None and b.floquet is not None
+    change = b.floquet.n_complex - a.floquet.n_complex
+    if abs(change) != 2:
+        return None
+    off, on = (b.floquet, a.floquet) if change > 0 else (a.floquet, b.floquet)
+    outside, others = _outside_upper(off), _outside_upper(on)
+    distance = [np.min(np.abs(np.angle(m) - np.angle(others))) if others.size else np.inf for m in outside]
+    return float(np.angle(outside[int(np.argmax(distance))]))
+
+
+def _outside_upper(floquet: FloquetResult) -> np.ndarray:
+    """The complex multipliers off the circle outside it with a positive imaginary part."""
+    upper = floquet.multipliers[floquet.multipliers.imag > 0]
+    return upper[np.argsort(-np.abs(upper))][: floquet.n_complex // 2]
+
+
+def krein_discriminant(probe: Probe, angle: float) -> float:
+    """``Re(exp(-2 i t) (mu1 - mu2)^2)`` of the two upper-half multipliers nearest to ``angle``,
+    ``t`` their mean angle: ``-4 sin^2`` of half their angular distance while both are on the
+    unit circle, ``(r - 1/r)^2`` once they have collided into ``r exp(i t), exp(i t) / r``; it
+    passes zero linearly with the pair's collision, where the multiplier count only jumps."""
+    assert probe.floquet is not None
+    multipliers = probe.floquet.multipliers[probe.floquet.multipliers.imag >= 0]
+    nearest = multipliers[np.argsort(np.abs(np.angle(multipliers) - angle))[:2]]
+    if nearest.size < 2:
+        return 0.0
+    mean = 0.5 * np.angle(nearest[0] * nearest[1])
+    return float(np.real(np.exp(-2j * mean) * (nearest[0] - nearest[1]) ** 2))
+
+
+def _smooth_value(kind: str, probe: Probe, angle: float | None = None) -> float | None:
     """A smooth test function that changes sign at a single event of ``kind``, if there is one.
 
     Folds: the energy or period slope. bp / pd: ``det(A -+ I)`` over the non-trivial multipliers,
     which changes sign when one pair crosses +1 / -1 (not for two at once: then counts are used).
+    ns: the :func:`krein_discriminant` of the pair at ``angle`` (:func:`krein_angle`).
     """
+    if kind == "ns":
+        return None if angle is None or probe.floquet is None else krein_discriminant(probe, angle)
     if kind == "energy fold":
         return probe.energy_slope
     if kind == "frequency fold":
@@ -245,51 +286,105 @@ def shrink_bracket(
     config: DetectionConfig,
 ) -> Bracket:
     """The bracket ``(sigma_a, sigma_b)`` shrunk around the change of ``kind``'s test quantity
-    (see :func:`locate`)."""
-    left_value = _test_value(kind, a)
-    f_low, f_high = _smooth_value(kind, a), _smooth_value(kind, b)
-    smooth = f_low is not None and f_high is not None and f_low * f_high < 0
-    low, high = sigma_a, sigma_b
-    low_probe, high_probe = a, b
-    status: Literal["located", "guess"] = "guess"
-    last_side = 0
-    for _ in range(config.max_bisections + 1):
-        if high - low <= config.locate_tol * scale:
-            status = "located"
-            break
-        if smooth:
-            middle = (low * f_high - high * f_low) / (f_high - f_low)
-            middle = min(max(middle, low + 0.01 * (high - low)), high - 0.01 * (high - low))
+    (see :func:`locate`).
+
+    With a smooth test function that changes sign across the bracket, Brent's method
+    (:func:`scipy.optimize.brentq`: inverse quadratic interpolation, secant and bisection, and a
+    last step of the tolerance across the root so that the bracket closes) places the probes;
+    otherwise, or once a Krein pair's discriminant disagrees with the multiplier count, the
+    bracket is halved on the count.
+    """
+    bracket = _Shrinking(kind, a, b, sigma_a, sigma_b, probe_at)
+    width = config.locate_tol * scale
+    if bracket.smooth:
+        try:
+            scipy.optimize.brentq(bracket.smooth_value, sigma_a, sigma_b, xtol=width, rtol=4 * np.finfo(float).eps,
+                                  maxiter=max(config.max_bisections, 1))
+        except _ProbeFailed:
+            return bracket.result("guess")
+        except RuntimeError:  # maxiter reached
+            return bracket.result("guess")
+        except _CountDisagrees:
+            bracket.smooth = False
         else:
-            middle = 0.5 * (low + high)
-        weight = (middle - low) / (high - low)
+            return bracket.result("located" if bracket.high - bracket.low <= width * (1 + 1e-9) else "guess")
+    if kind == "ns":
+        width = max(width, config.ns_locate_tol * scale)
+    for _ in range(config.max_bisections + 1):
+        if bracket.high - bracket.low <= width:
+            return bracket.result("located")
+        try:
+            bracket.count_side(0.5 * (bracket.low + bracket.high))
+        except _ProbeFailed:
+            break
+    return bracket.result("guess")
+
+
+class _ProbeFailed(Exception):
+    """The corrector did not converge at a probe."""
+
+
+class _CountDisagrees(Exception):
+    """A probe's Krein discriminant and multiplier count put it on different sides."""
+
+
+class _Shrinking:
+    """Probes of one bracket being shrunk: the nearest probe on each side of the change."""
+
+    def __init__(self, kind: str, a: Probe, b: Probe, sigma_a: float, sigma_b: float,
+                 probe_at: Callable[[float, torch.Tensor, bool], Probe | None]) -> None:
+        self.kind, self.probe_at = kind, probe_at
+        self.left_value = _test_value(kind, a)
+        self.angle = krein_angle(a, b) if kind == "ns" else None
+        f_a, f_b = _smooth_value(kind, a, self.angle), _smooth_value(kind, b, self.angle)
+        self.smooth = f_a is not None and f_b is not None and f_a * f_b < 0
+        self.left_sign = float(np.sign(f_a)) if self.smooth else 0.0
+        self.low, self.low_probe, self.high, self.high_probe = sigma_a, a, sigma_b, b
+        self.values = {sigma_a: f_a, sigma_b: f_b}
+
+    def _probe(self, sigma: float) -> Probe:
+        weight = (sigma - self.low) / (self.high - self.low)
         # the rotation test function of a watched mode needs only the monodromy, not the
         # multipliers (an eigenvalue problem of size 2n - 2)
-        probe = probe_at(middle, low_probe.y + weight * (high_probe.y - low_probe.y),
-                         not kind.startswith("resonance"))
+        probe = self.probe_at(sigma, self.low_probe.y + weight * (self.high_probe.y - self.low_probe.y),
+                              not self.kind.startswith("resonance"))
         if probe is None:
-            break
-        if smooth:
-            value = _smooth_value(kind, probe)
-            assert value is not None
-            if value == 0.0:
-                low = high = middle
-                low_probe = high_probe = probe
-                status = "located"
-                break
-            if value * f_low > 0:
-                low, f_low, low_probe = middle, value, probe
-                f_high = f_high / 2 if last_side == -1 else f_high
-                last_side = -1
-            else:
-                high, f_high, high_probe = middle, value, probe
-                f_low = f_low / 2 if last_side == 1 else f_low
-                last_side = 1
-        elif _test_value(kind, probe) == left_value:
-            low, low_probe = middle, probe
+            raise _ProbeFailed
+        return probe
+
+    def _keep(self, sigma: float, probe: Probe, on_left: bool) -> None:
+        if on_left and self.low <= sigma <= self.high:
+            self.low, self.low_probe = sigma, probe
+        elif not on_left and self.low <= sigma <= self.high:
+            self.high, self.high_probe = sigma, probe
+
+    def smooth_value(self, sigma: float) -> float:
+        """The test function at ``sigma`` (a corrected probe unless it is a bracket end)."""
+        if sigma in self.values:
+            return self.values[sigma]
+        probe = self._probe(sigma)
+        value = _smooth_value(self.kind, probe, self.angle)
+        assert value is not None
+        on_left = value * self.left_sign > 0
+        if self.kind == "ns" and on_left != (_test_value(self.kind, probe) == self.left_value):
+            # another multiplier came nearer to the angle than the colliding pair: the count decides
+            self._keep(sigma, probe, _test_value(self.kind, probe) == self.left_value)
+            raise _CountDisagrees
+        self.values[sigma] = value
+        if value == 0.0:
+            self.low = self.high = sigma
+            self.low_probe = self.high_probe = probe
         else:
-            high, high_probe = middle, probe
-    return Bracket(low, low_probe, high, high_probe, status)
+            self._keep(sigma, probe, on_left)
+        return value
+
+    def count_side(self, sigma: float) -> None:
+        """Probe ``sigma`` and keep it on the side its test quantity's value puts it."""
+        probe = self._probe(sigma)
+        self._keep(sigma, probe, _test_value(self.kind, probe) == self.left_value)
+
+    def result(self, status: Literal["located", "guess"]) -> Bracket:
+        return Bracket(self.low, self.low_probe, self.high, self.high_probe, status)
 
 
 def _closer_to_extremum(kind: str, low: Probe, high: Probe) -> Probe:

@@ -445,7 +445,7 @@ class Continuation:
         kinds = detect(probe_a, probe_b)
         events = [
             locate(kind, probe_a, probe_b, sigma_b, probe_at, scale=float(y_a.norm()), after_point=a.index,
-                   config=replace(detection, locate_tol=detection.ns_locate_tol) if kind == "ns" else detection)
+                   config=detection)
             for kind in kinds
             if folds or not kind.endswith("fold")
         ]
