@@ -16,6 +16,7 @@ from torchnnm.events import write_events_csv
 from torchnnm.flow import Flow
 from torchnnm.integrators import FixedStepDopri8Integrator, TorchdiffeqIntegrator
 from torchnnm.model import StructuralModel
+from torchnnm.newton import NewtonConfig
 from torchnnm.shooting import ShootingProblem, VelocityPhase
 
 
@@ -65,12 +66,13 @@ class QuinticSpring(ConnectionElement):
 
 
 def _run(model: StructuralModel, mode: int, energy_max: float, *, max_points: int = 60,
-         freq_min: float = 0.0, energy_start: float | None = None):
+         freq_min: float = 0.0, energy_start: float | None = None, reuse_final_jacobian: bool = False):
     guess = linear_mode_start(model, mode, energy=energy_start)
     problem = ShootingProblem(Flow(model, TorchdiffeqIntegrator(rtol=1e-10, atol=1e-10)),
                               VelocityPhase(guess.phase_dof, model.n_dofs))
     config = ContinuationConfig(stop=StopConfig(energy_max=energy_max, max_points=max_points,
-                                                freq_min_hz=freq_min))
+                                                freq_min_hz=freq_min),
+                                newton=NewtonConfig(reuse_final_jacobian=reuse_final_jacobian))
     continuation = Continuation(problem, guess.z0, guess.period, config)
     points = list(continuation)
     return points, [event for point in points for event in point.events]
@@ -101,13 +103,15 @@ def test_period_doubling_enter_and_exit_located_against_hill_equation(period_dou
     assert unstable and all(doublings[0].after_point < i <= doublings[1].after_point for i in unstable)
 
 
-def test_branch_point_of_linearly_coupled_duffing_pair_against_hill_equation():
+@pytest.mark.parametrize("reuse_final_jacobian", [False, True])
+def test_branch_point_of_linearly_coupled_duffing_pair_against_hill_equation(reuse_final_jacobian):
     # Two identical Duffing oscillators, coupling -0.2: the in-phase NNM (mode 2) loses stability
-    # where the antisymmetric Hill equation w'' + (0.6 + 3 u^2) w = 0 has trace +2.
+    # where the antisymmetric Hill equation w'' + (0.6 + 3 u^2) w = 0 has trace +2. With the last
+    # iterate's Jacobian kept, stability comes from a monodromy one small correction away.
     stiffness = torch.tensor([[0.8, 0.2], [0.2, 0.8]], dtype=torch.float64)
     model = StructuralModel(torch.eye(2, dtype=torch.float64), stiffness,
                             [CubicSpring(2, [0], 1.0), CubicSpring(2, [1], 1.0)])
-    points, events = _run(model, 2, energy_max=3.0, energy_start=0.05)
+    points, events = _run(model, 2, energy_max=3.0, energy_start=0.05, reuse_final_jacobian=reuse_final_jacobian)
     branch_points = [e for e in events if e.type == "bp"]
     assert len(branch_points) == 1 and branch_points[0].status == "located"
     amplitude = brentq(lambda a: hill_trace(a, np.sqrt(0.6), 1.0, parametric_power=2) - 2.0, 0.2, 1.2, xtol=1e-13)

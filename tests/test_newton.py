@@ -116,8 +116,18 @@ def test_kept_jacobian_converges_to_the_same_orbit_with_fewer_monodromies(duffin
     assert not torch.equal(kept.evaluation.flow.monodromy, plain.evaluation.flow.monodromy)
 
 
-def test_kept_jacobian_is_refused_with_stability_detection():
-    from torchnnm.continuation import ContinuationConfig
-
-    with pytest.raises(ValueError, match="reuse_final_jacobian"):
-        ContinuationConfig(newton=NewtonConfig(reuse_final_jacobian=True))
+@pytest.mark.parametrize("tol", [1e-10, 1e-7])
+def test_a_jacobian_is_only_kept_after_a_correction_from_a_small_residual(duffing_model, tol):
+    """The kept monodromy stands in for the converged orbit's (Floquet stability, tangents): it is
+    kept only when the iterate it belongs to had a residual of at most sqrt(tol). Residuals from
+    A = 1.5: 0.10, 1.0e-3, 8.5e-8, 1.1e-12: at tol 1e-7 the last correction starts above
+    sqrt(tol) = 3.2e-4, at 1e-10 below 1e-5."""
+    z0, period = _guess(1.5)
+    problem = _problem(duffing_model)
+    plain = _correct(problem, z0, period, config=NewtonConfig(tol=tol))
+    kept = _correct(problem, z0, period, config=NewtonConfig(tol=tol, reuse_final_jacobian=True))
+    last = kept.residual_history[-2]  # the iterate whose Jacobian made the last correction
+    kept_jacobian = not torch.equal(kept.evaluation.flow.monodromy, plain.evaluation.flow.monodromy)
+    print(f"tol {tol:g}: residuals {kept.residual_history}, Jacobian kept: {kept_jacobian}")
+    assert kept.converged and kept_jacobian == (last <= math.sqrt(tol))
+    assert kept_jacobian == (tol == 1e-10)

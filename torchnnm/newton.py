@@ -17,6 +17,8 @@ units of length and mass. Non-convergence is returned as a result, never raised.
 """
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 
 import torch
@@ -43,11 +45,13 @@ class NewtonConfig:
     max_stalls : stop early after this many corrections that did not reduce the residual
         (a Newton iteration that converges at all contracts quickly; waiting longer only costs
         integrations before the step-size controller retries with a smaller step)
-    reuse_final_jacobian : after each correction integrate the trajectory alone first; if it has
-        converged, keep the Jacobian (and monodromy) of the last iterate, one correction away,
-        instead of integrating the tangents again (saves one monodromy per converged point; the
-        tolerance on the residual is unchanged). Not with Floquet stability, which needs the
-        monodromy of the converged orbit itself.
+    reuse_final_jacobian : after a correction from an iterate whose relative residual is at most
+        ``sqrt(tol)``, integrate the trajectory alone first; if it has converged, keep the
+        Jacobian (and monodromy) of that iterate, one correction away, instead of integrating the
+        tangents again (saves one monodromy per converged point; the tolerance on the residual is
+        unchanged). The kept monodromy then differs from the converged orbit's by about that
+        correction, ``sqrt(tol)`` relative at most (on the aircraft a last correction from a
+        residual of 2e-4 moved the Floquet multipliers by 1.5e-6, below ``stability_tol``).
     """
 
     tol: float | None = None
@@ -220,7 +224,7 @@ def correct(
             return CorrectionResult(False, evaluation, iteration + 1, tuple(history), n_rhs,
                                     f"the correction made the period non-positive ({period:.3g} s)")
         try:
-            if config.reuse_final_jacobian:
+            if config.reuse_final_jacobian and residual <= math.sqrt(tol):
                 trial = problem.evaluate(z0, period, jacobian_of=evaluation)
                 n_rhs += trial.flow.n_rhs_evals
                 if trial.relative_residual < tol and \

@@ -104,6 +104,3 @@ class ContinuationConfig:
             raise ValueError(f"max_turn_deg must be in (0, 180], got {self.max_turn_deg}")
         if self.max_harmonic < 1:
             raise ValueError(f"max_harmonic must be >= 1, got {self.max_harmonic}")
-        if self.newton.reuse_final_jacobian and self.detection.enabled:
-            raise ValueError("newton.reuse_final_jacobian keeps the monodromy of the last Newton iterate, but "
-                             "stability and event detection need the converged orbit's: disable detection")
