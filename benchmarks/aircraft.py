@@ -14,20 +14,20 @@ Needs the model files written by ``experiments/aircraft_build.py``. Prints
 4. the backbone of the symmetric-wing-torsion NNM from low energy until it enters the 3:1
    tongue (its frequency locks within 0.05 % of a third of the coupled mode just below three
    times the NNM frequency: the continuation follows the family into the tongue, as in the
-   seed's Fig. 11), and ``--tongue-points`` further points along the tongue; run twice: without
-   stability analysis (the computation the seed timed: shooting and continuation; each converged
-   point keeps the Jacobian of its last Newton iterate, ``NewtonConfig.reuse_final_jacobian``) and
-   with Floquet stability, event detection, the internal-resonance watch and event localisation,
+   seed's Fig. 11), and ``--tongue-points`` further points along the tongue, with Floquet
+   stability, event detection, the internal-resonance watch and event localisation at the
+   default tolerances (``--without-stability`` adds the same run without them: the computation
+   the seed timed); each converged point keeps the Jacobian of its last Newton iterate when that
+   iterate was within ``sqrt(tol)`` (``NewtonConfig.reuse_final_jacobian``);
+5. the accuracy of the frequencies: the first, middle and last point of the backbone and of the
+   tongue corrected again at their energies with the splitting at 4x the steps,
 
-and as its last two lines ``... backbone_detect_s=<median> tongue_detect_s=<median>`` (with
-detection) and ``backbone_s=<median> tongue_s=<median> dofs=<n>`` (without; ``nan`` when the
-branch did not reach the tongue).
+and as its last line ``backbone_s=<median> tongue_s=<median> dofs=<n> accuracy=<largest relative
+frequency error of the checked points> stability=on`` (``nan`` when the branch did not reach the
+tongue).
 
-Trivial-multiplier drift. The splitting map is not exactly time-shift invariant: its trivial
-pair drifts by 7e-8 at the first point, 1e-4 at 6 J and 4e-3 at 17 J (256 steps; second order in
-the step, growing with the amplitude), while the non-trivial multipliers agree between 256 and
-512 steps to 2e-6. Detection therefore runs with ``--drift-tol 1e-2`` here instead of the
-default 1e-4.
+Integrator: the fourth-order composition of the modal splitting (``--order 4``) at the step count
+its longest substep needs (``--max-step-phase``), modes above ``--cutoff-hz`` condensed.
 """
 from __future__ import annotations
 
@@ -35,6 +35,7 @@ import argparse
 import math
 import statistics
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -45,13 +46,13 @@ from torchnnm.continuation.config import StopConfig
 from torchnnm.elements import CubicSpring
 from torchnnm.events import DetectionConfig
 from torchnnm.fem.export import symmetric_wing_torsion_mode
-from torchnnm.floquet import FloquetConfig, floquet_analysis
+from torchnnm.floquet import floquet_analysis
 from torchnnm.flow import Flow
 from torchnnm.integrators import ModalSplittingIntegrator
 from torchnnm.integrators.base import state_scale
 from torchnnm.io import load_model
 from torchnnm.model import StructuralModel
-from torchnnm.newton import NewtonConfig, UnknownScaling, scaled_jacobian
+from torchnnm.newton import NewtonConfig, UnknownScaling, correct, scaled_jacobian
 from torchnnm.shooting import ShootingProblem, VelocityPhase
 from torchnnm.resonance import ResonanceWatch
 
@@ -108,26 +109,77 @@ def main() -> None:
     parser.add_argument("--model-1000", type=Path, default=None,
                         help="aircraft.toml of a 1000-mode reduction for the scaling row (default: synthetic)")
     parser.add_argument("--backbone-repeats", type=int, default=1)
-    parser.add_argument("--steps", type=int, default=256)
+    parser.add_argument("--order", type=int, default=4, choices=(2, 4), help="modal splitting order")
+    parser.add_argument("--steps", type=int, default=1, help="smallest number of steps per period")
+    parser.add_argument("--max-step-phase", type=float, default=1.3,
+                        help="largest omega h of a dynamic mode in one substep [rad]")
     parser.add_argument("--cutoff-hz", type=float, default=1500.0)
     parser.add_argument("--amplitude", type=float, default=1e-4, help="connection deformation [m]")
-    parser.add_argument("--drift-tol", type=float, default=1e-2,
-                        help="trivial-multiplier drift up to which events are detected (see docstring)")
     parser.add_argument("--tongue-points", type=int, default=10, help="points followed along the tongue")
-    parser.add_argument("--skip-detection-run", action="store_true",
-                        help="time only the backbone and tongue without stability analysis")
+    parser.add_argument("--without-stability", action="store_true",
+                        help="also time the backbone and tongue without stability analysis")
+    parser.add_argument("--skip-breakdown", action="store_true",
+                        help="only the continuation runs and the accuracy check (items 4 and 5)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     if not args.model.is_file():
         raise SystemExit(f"{args.model} not found: run experiments/aircraft_build.py --out {args.model.parent}")
     model = load_model(args.model)
     mode, freq = symmetric_wing_torsion_mode(args.model)
-    integrator = ModalSplittingIntegrator(steps_per_period=args.steps, cutoff_hz=args.cutoff_hz)
+    integrator = ModalSplittingIntegrator(steps_per_period=args.steps, cutoff_hz=args.cutoff_hz, order=args.order,
+                                          max_step_phase=args.max_step_phase)
     z0, period = orbit_guess(model, mode, args.amplitude)
     print(f"model {args.model}: {model.n_dofs} DOFs, symmetric wing torsion = mode {mode} ({freq:.4f} Hz), "
           f"highest mode {model.linear_modes().freq_hz.max():.0f} Hz")
     print(f"integrator {integrator!r}: {integrator.step_count(model, period)} steps per period")
 
+    if not args.skip_breakdown:
+        breakdown(args, model, integrator, z0, period)
+
+    tongue_mode, tongue_hz = expected_tongue(model, mode, freq)
+    print(f"3:1 tongue expected where 3 f meets mode {tongue_mode} ({3 * tongue_hz:.3f} Hz), "
+          f"i.e. near {tongue_hz:.4f} Hz")
+    start = linear_mode_start(model, mode)
+    problem = ShootingProblem(Flow(model, integrator), VelocityPhase(start.phase_dof, model.n_dofs))
+    results = {}
+    for detection in (False, True) if args.without_stability else (True,):
+        # a converged point keeps the Jacobian of its last iterate when that was within sqrt(tol)
+        config = ContinuationConfig(newton=NewtonConfig(reuse_final_jacobian=True),
+                                    detection=DetectionConfig(enabled=detection),
+                                    stop=StopConfig(max_points=400))
+        runs = [backbone_and_tongue(problem, start, config, tongue_hz, args.tongue_points)
+                for _ in range(args.backbone_repeats)]
+        results[detection] = (statistics.median(r[0] for r in runs), statistics.median(r[1] for r in runs), runs[-1][2])
+    if args.without_stability:
+        print(f"without stability analysis: backbone_s={results[False][0]:.1f} tongue_s={results[False][1]:.1f}")
+    backbone, tongue_s, branches = results[True]
+    reference = replace(integrator, steps_per_period=4 * integrator.step_count(model, period))
+    accuracy = max((frequency_error(model, start, reference, points) for points in branches if points), default=math.nan)
+    print(f"backbone_s={backbone:.1f} tongue_s={tongue_s:.1f} dofs={model.n_dofs} accuracy={accuracy:.1e} stability=on")
+
+
+def frequency_error(model: StructuralModel, start, reference: ModalSplittingIntegrator, points: list) -> float:
+    """Largest relative frequency difference of the first, middle and last of ``points`` to the
+    orbit at the same energy corrected with ``reference``."""
+    problem = ShootingProblem(Flow(model, reference), VelocityPhase(start.phase_dof, model.n_dofs))
+    worst = 0.0
+    for point in (points[0], points[len(points) // 2], points[-1]):
+        scaling = UnknownScaling(state_scale(model, point.z0, point.period), point.period)
+        result = correct(problem, point.z0, point.period, scaling=scaling, config=NewtonConfig(tol=1e-11),
+                         energy=point.energy)
+        if not result.converged:
+            print(f"accuracy check at {point.energy:.4g} J: the reference did not converge ({result.message})")
+            return math.nan
+        error = abs(point.period / result.evaluation.period - 1.0)
+        print(f"accuracy check at {point.energy:.4g} J: {point.freq_hz:.9f} Hz vs {1 / result.evaluation.period:.9f} Hz "
+              f"({reference.step_count(model, point.period)} steps), relative {error:.1e}")
+        worst = max(worst, error)
+    return worst
+
+
+def breakdown(args: argparse.Namespace, model: StructuralModel, integrator: ModalSplittingIntegrator,
+              z0: torch.Tensor, period: float) -> None:
+    """Items 1 to 3 of the module docstring."""
     reference = ModalSplittingIntegrator(steps_per_period=8192).propagate(model, z0, period).states[-1]
     scale = state_scale(model, z0, period)
     for label, candidate in (("benchmark integrator", integrator),
@@ -171,26 +223,6 @@ def main() -> None:
     seconds = median_time(lambda: shooting_iteration(big, integrator, z_big, period), 1)
     print(f"scaling: {big.n_dofs - 48:4d} modes ({big.n_dofs} DOFs, {kind}): one shooting iteration {seconds:.3f} s")
 
-    tongue_mode, tongue_hz = expected_tongue(model, mode, freq)
-    print(f"3:1 tongue expected where 3 f meets mode {tongue_mode} ({3 * tongue_hz:.3f} Hz), "
-          f"i.e. near {tongue_hz:.4f} Hz")
-    start = linear_mode_start(model, mode)
-    problem = ShootingProblem(Flow(model, integrator), VelocityPhase(start.phase_dof, model.n_dofs))
-    results = {True: (math.nan, math.nan)}
-    for detection in (False,) if args.skip_detection_run else (False, True):
-        # without stability analysis the converged point may keep the last iterate's Jacobian
-        config = ContinuationConfig(newton=NewtonConfig(reuse_final_jacobian=not detection),
-                                    floquet=FloquetConfig(drift_tol=args.drift_tol),
-                                    detection=DetectionConfig(enabled=detection),
-                                    stop=StopConfig(max_points=400))
-        runs = [backbone_and_tongue(problem, start, config, tongue_hz, args.tongue_points)
-                for _ in range(args.backbone_repeats)]
-        results[detection] = (statistics.median(r[0] for r in runs), statistics.median(r[1] for r in runs))
-    (backbone, tongue_s), (backbone_detect, tongue_detect) = results[False], results[True]
-    print(f"with Floquet stability and event detection/localisation: backbone_detect_s={backbone_detect:.1f} "
-          f"tongue_detect_s={tongue_detect:.1f}")
-    print(f"backbone_s={backbone:.1f} tongue_s={tongue_s:.1f} dofs={model.n_dofs}")
-
 
 def expected_tongue(model: StructuralModel, mode: int, freq: float) -> tuple[int, float]:
     """The coupled mode just below three times the NNM's linear frequency, and a third of its
@@ -204,9 +236,10 @@ def expected_tongue(model: StructuralModel, mode: int, freq: float) -> tuple[int
 
 
 def backbone_and_tongue(problem: ShootingProblem, start, config: ContinuationConfig, tongue_hz: float,
-                        tongue_points: int) -> tuple[float, float]:
+                        tongue_points: int) -> tuple[float, float, tuple[list, list]]:
     """Seconds to continue from the linear mode until the branch enters the tongue (frequency within
-    0.05 % of ``tongue_hz``, where it locks), and seconds for ``tongue_points`` points on it."""
+    0.05 % of ``tongue_hz``, where it locks), seconds for ``tongue_points`` points on it, and the
+    points of both."""
     began = time.perf_counter()
     points, entered, backbone_s = [], None, math.nan
     continuation = Continuation(problem, start.z0, start.period, config)
@@ -221,7 +254,7 @@ def backbone_and_tongue(problem: ShootingProblem, start, config: ContinuationCon
     if entered is None:
         print(f"{label}: the branch did not reach the tongue ({continuation.stop_reason}); "
               f"{len(points)} points in {elapsed:.1f} s")
-        return math.nan, math.nan
+        return math.nan, math.nan, (points, [])
     on_tongue = points[entered:]
     print(f"{label}: backbone {entered + 1} points in {backbone_s:.1f} s, {points[0].freq_hz:.4f} -> "
           f"{points[entered].freq_hz:.4f} Hz, {points[0].energy:.3g} -> {points[entered].energy:.3g} J; "
@@ -231,7 +264,7 @@ def backbone_and_tongue(problem: ShootingProblem, start, config: ContinuationCon
     for event in (e for p in points for e in p.events):
         print(f"  event {event.type} ({event.status}) at {event.energy:.5g} J, {event.freq_hz:.5f} Hz: "
               f"{event.detail}")
-    return backbone_s, elapsed - backbone_s
+    return backbone_s, elapsed - backbone_s, (points[: entered + 1], on_tongue)
 
 
 if __name__ == "__main__":

@@ -65,7 +65,6 @@ from torchnnm.fem.shapes import (
     translation_dofs,
 )
 from torchnnm.fem import AircraftFeModel
-from torchnnm.floquet import FloquetConfig
 from torchnnm.flow import Flow
 from torchnnm.integrators import AbstractIntegrator, ModalSplittingIntegrator
 from torchnnm.io import load_model
@@ -151,7 +150,7 @@ def parse_args() -> argparse.Namespace:
                         help=f"tongues in a row to detour past on the symmetric torsion (0-{MAX_HOPS})")
     parser.add_argument("--steps-per-period", type=int, default=256)
     parser.add_argument("--cutoff-hz", type=float, default=1500.0)
-    parser.add_argument("--drift-tol", type=float, default=5e-2)
+    parser.add_argument("--splitting-order", type=int, choices=(2, 4), default=2)
     parser.add_argument("--cache", type=Path, default=Path.home() / ".cache" / "torchnnm" / "reduction",
                         help="Craig-Bampton cache folder")
     return parser.parse_args()
@@ -258,7 +257,7 @@ def nnm_config(args: argparse.Namespace, spec: NnmSpec) -> ContinuationConfig:
                  else DetectionConfig(resonance_max_ratio=spec.resonance_max_ratio))
     return ContinuationConfig(
         stop=StopConfig(energy_max=args.energy_max, max_points=max(args.max_points, spec.min_points)),
-        floquet=FloquetConfig(drift_tol=args.drift_tol), detection=detection)
+        detection=detection)
 
 
 def beyond_tongues(torsion: Branch, mode: int, args: argparse.Namespace, model: StructuralModel,
@@ -474,8 +473,8 @@ def write_report(out: Path, results: dict, tongue: dict, hops: list[dict], tongu
         "# Section IV of Kerschen et al. (2013) on the torchnnm airframe",
         "",
         f"Model: `{args.model}` (copied here with its matrices, `reduction.json` and `modes.csv`). "
-        f"Integrator modal_splitting, {args.steps_per_period} steps per period, static condensation "
-        f"above {args.cutoff_hz:g} Hz, Floquet drift tolerance {args.drift_tol:g}. Energy up to "
+        f"Integrator modal_splitting of order {args.splitting_order}, {args.steps_per_period} steps per period, "
+        f"static condensation above {args.cutoff_hz:g} Hz, default Floquet tolerances. Energy up to "
         f"{args.energy_max:g} J, at most {args.max_points} points per backbone.",
         "",
         table,
@@ -631,7 +630,8 @@ def main() -> None:
     copy_model_files(args.model, args.out)
     modes = choose_modes(args, args.out / "modes.csv")
     model = load_model(args.out / "aircraft.toml")
-    integrator = ModalSplittingIntegrator(steps_per_period=args.steps_per_period, cutoff_hz=args.cutoff_hz)
+    integrator = ModalSplittingIntegrator(steps_per_period=args.steps_per_period, cutoff_hz=args.cutoff_hz,
+                                          order=args.splitting_order)
     flow = Flow(model, integrator)
     began = time.perf_counter()
     fe_model, reduction = airframe_of_model_files(args.out, cache_dir=args.cache)

@@ -90,22 +90,29 @@ def test_backbone_accepts_a_model_file(tmp_path, capsys):
     assert (out / "fep.png").is_file()
 
 
-def test_backbone_with_the_modal_splitting_integrator_and_its_options(tmp_path, capsys):
-    """The integrator's options reach it, and its orbits are periodic for the independent flow to
-    the splitting's own accuracy (second order, 2048 steps: ~1e-6 of the state at this energy)."""
+@pytest.mark.parametrize(("order", "steps", "accuracy"), [("2", "2048", 1e-5), ("4", "256", 1e-6)])
+def test_backbone_with_the_modal_splitting_integrator_and_its_options(tmp_path, capsys, order, steps, accuracy):
+    """The integrator's options reach it, with the default Floquet drift tolerance, and its orbits
+    are periodic for the independent flow to the splitting's accuracy (measured 2e-10 at second
+    order and 2048 steps, 1e-11 at fourth order and 256 steps; the bounds are the second order's
+    error scale and the 1e-6 that issue 17 asks of the aircraft's frequencies)."""
     out = tmp_path / "split"
     code = main(["backbone", "twodof", "--mode", "1", "--energy-max", "0.5", "--max-points", "4",
-                 "--integrator", "modal_splitting", "--steps-per-period", "2048", "--drift-tol", "1e-3",
+                 "--integrator", "modal_splitting", "--steps-per-period", steps, "--splitting-order", order,
                  "--out", str(out), "--quiet"])
     assert code == 0, capsys.readouterr().err
     meta = json.loads((out / "run.json").read_text())
-    assert "steps_per_period=2048" in meta["integrator"] and "cutoff_hz=None" in meta["integrator"]
+    assert f"steps_per_period={steps}" in meta["integrator"] and "cutoff_hz=None" in meta["integrator"]
+    assert f"order={order}" in meta["integrator"]
     with np.load(out / "branch.npz") as archive:
         z0, period = archive["z0"], archive["period"]
     model = reference.read_model(example_path("twodof"))
+    errors = []
     for state, t in zip(z0, period):
         end, _ = reference.flow(model, state, t, rtol=1e-11)
-        assert np.linalg.norm(end - state) / np.linalg.norm(state) < 1e-5
+        errors.append(np.linalg.norm(end - state) / np.linalg.norm(state))
+    print(f"order {order}, {steps} steps: largest relative periodicity error {max(errors):.1e}")
+    assert max(errors) < accuracy
 
 
 @pytest.mark.parametrize(

@@ -113,6 +113,9 @@ def _build_parser() -> argparse.ArgumentParser:
                           help="modal_splitting: smallest number of steps per period")
     backbone.add_argument("--cutoff-hz", type=_positive, default=None,
                           help="modal_splitting: condense the modes above this frequency statically [Hz]")
+    backbone.add_argument("--splitting-order", type=int, choices=(2, 4), default=2,
+                          help="modal_splitting: 2 (Strang) or 4 (its composition: 5 kicks a step, "
+                               "error falling by 16 when the steps double)")
     backbone.add_argument("--drift-tol", type=_positive, default=1e-4,
                           help="largest trivial-multiplier drift at which events are detected")
     backbone.add_argument("--threads", type=_positive_int, default=1, help="torch threads (1 is steadiest here)")
@@ -230,7 +233,8 @@ def _run_backbone(args: argparse.Namespace) -> int:
     elif integrator_name == "fixed_dopri8" and args.rtol is not None:
         options = {"rtol": args.rtol}
     elif integrator_name == "modal_splitting":
-        options = {"steps_per_period": args.steps_per_period, "cutoff_hz": args.cutoff_hz}
+        options = {"steps_per_period": args.steps_per_period, "cutoff_hz": args.cutoff_hz,
+                   "order": args.splitting_order}
     integrator = make_integrator(integrator_name, **options)
     print(f"torchnnm backbone: model '{model.name}' ({model.n_dofs} DOFs), mode {args.mode}, "
           f"energy up to {args.energy_max:g} J -> {args.out}", flush=True)
