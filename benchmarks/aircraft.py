@@ -19,7 +19,7 @@ Needs the model files written by ``experiments/aircraft_build.py``. Prints
    default tolerances (``--without-stability`` adds the same run without them: the computation
    the seed timed); each converged point keeps the Jacobian of its last Newton iterate when that
    iterate was within ``sqrt(tol)`` (``NewtonConfig.reuse_final_jacobian``);
-5. the accuracy of the frequencies: the first, middle and last point of the backbone and of the
+5. the accuracy of the frequencies: the second, middle and last point of the backbone and of the
    tongue corrected again at their energies with the splitting at 4x the steps,
 
 and as its last line ``backbone_s=<median> tongue_s=<median> dofs=<n> accuracy=<largest relative
@@ -159,11 +159,12 @@ def main() -> None:
 
 
 def frequency_error(model: StructuralModel, start, reference: ModalSplittingIntegrator, points: list) -> float:
-    """Largest relative frequency difference of the first, middle and last of ``points`` to the
-    orbit at the same energy corrected with ``reference``."""
+    """Largest relative frequency difference of the second, middle and last of ``points`` to the
+    orbit at the same energy corrected with ``reference`` (the tongue's first point is the
+    backbone's last)."""
     problem = ShootingProblem(Flow(model, reference), VelocityPhase(start.phase_dof, model.n_dofs))
     worst = 0.0
-    for point in (points[0], points[len(points) // 2], points[-1]):
+    for point in (points[1] if len(points) > 1 else points[0], points[len(points) // 2], points[-1]):
         scaling = UnknownScaling(state_scale(model, point.z0, point.period), point.period)
         result = correct(problem, point.z0, point.period, scaling=scaling, config=NewtonConfig(tol=1e-11),
                          energy=point.energy)
@@ -245,6 +246,8 @@ def backbone_and_tongue(problem: ShootingProblem, start, config: ContinuationCon
     continuation = Continuation(problem, start.z0, start.period, config)
     for point in continuation:
         points.append(point)
+        print(f"  point {point.index}: {time.perf_counter() - began:.1f} s, {point.energy:.4g} J, "
+              f"{point.freq_hz:.6f} Hz, {point.newton_iters} Newton iterations", flush=True)
         if entered is None and point.freq_hz <= tongue_hz * (1 + 5e-4):
             entered, backbone_s = len(points) - 1, time.perf_counter() - began
         if entered is not None and len(points) > entered + tongue_points:
@@ -262,7 +265,7 @@ def backbone_and_tongue(problem: ShootingProblem, start, config: ContinuationCon
           f"{on_tongue[0].energy:.3g} -> {on_tongue[-1].energy:.3g} J, "
           f"{on_tongue[0].freq_hz:.5f} -> {on_tongue[-1].freq_hz:.5f} Hz")
     for event in (e for p in points for e in p.events):
-        print(f"  event {event.type} ({event.status}) at {event.energy:.5g} J, {event.freq_hz:.5f} Hz: "
+        print(f"  event {event.type} ({event.status}) at {event.energy:.7g} J, {event.freq_hz:.7f} Hz: "
               f"{event.detail}")
     return backbone_s, elapsed - backbone_s, (points[: entered + 1], on_tongue)
 
