@@ -353,9 +353,12 @@ class _Shrinking:
         return probe
 
     def _keep(self, sigma: float, probe: Probe, on_left: bool) -> None:
-        if on_left and self.low <= sigma <= self.high:
+        """Make ``probe`` at ``sigma`` the bracket's end on its side (if it lies inside)."""
+        if not self.low <= sigma <= self.high:
+            return
+        if on_left:
             self.low, self.low_probe = sigma, probe
-        elif not on_left and self.low <= sigma <= self.high:
+        else:
             self.high, self.high_probe = sigma, probe
 
     def smooth_value(self, sigma: float) -> float:

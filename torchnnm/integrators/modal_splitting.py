@@ -145,7 +145,6 @@ class _Kick:
             kinds.setdefault(type(element), []).append(column)
         self.groups = [(columns, kind.stacked_law_function([data.elements[c] for c in columns]))
                        for kind, columns in kinds.items()]
-        self.law_calls = 0
         self._correction: torch.Tensor | None = None
 
     def law(self, d: torch.Tensor, *, with_stiffness: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
@@ -162,7 +161,6 @@ class _Kick:
 
     def _forces(self, d: torch.Tensor) -> torch.Tensor:
         """``s(d)`` ``(..., m_e)``, one :meth:`~ConnectionElement.stacked_law` call per element class."""
-        self.law_calls += 1
         rate = torch.zeros_like(d)
         if len(self.groups) == 1:
             ((_, law),) = self.groups
@@ -212,17 +210,19 @@ class _Kick:
             d = d - torch.linalg.solve(jacobian, residual.unsqueeze(-1)).squeeze(-1)
         return d
 
-    def __call__(self, q: torch.Tensor, *, with_stiffness: bool):
+    def __call__(self, q: torch.Tensor, *, with_stiffness: bool, remember: bool = True):
         """Modal force ``(..., n)`` (zero on condensed modes), the deformation ``d`` and the
         element forces and stiffnesses at it; ``q`` holds the free parts of condensed modes.
 
-        The deformation is solved from the previous call's condensed correction ``reach - d``,
-        which changes far less from kick to kick than ``d`` itself."""
+        The deformation is solved from the last remembered call's condensed correction
+        ``reach - d``, which changes far less from kick to kick than ``d`` itself; output steps off
+        the grid do not remember theirs, so that the grid's map does not depend on them."""
         self.evaluations += 1
         reach = q @ self.data.coupling.T
         guess = reach if self._correction is None else reach - self._correction
         d, force, stiffness = self.deformation(reach, guess, with_stiffness=with_stiffness)
-        self._correction = reach - d
+        if remember:
+            self._correction = reach - d
         return force @ self.coupling_dynamic, d, force, stiffness
 
     def flexibility_effect(self, forces: torch.Tensor) -> torch.Tensor:
@@ -455,7 +455,7 @@ class ModalSplittingIntegrator(AbstractIntegrator):
                     done += 1
                 remainder = (target - whole) * step
                 if remainder > 1e-9 * step:
-                    outputs.append(self._partial(kick, data, (q, p, modal_force, d),
+                    outputs.append(self._partial(kick, data, (q, p, modal_force),
                                                  [remainder * c for c in composition(self.order)]))
                 else:
                     outputs.append(self._physical(kick, data, q, p, force))
@@ -463,7 +463,7 @@ class ModalSplittingIntegrator(AbstractIntegrator):
             # steps before and after it (the vector field itself misses the discrete map's
             # quasi-static error of the stiff modes, by up to 40 % of g on the aircraft), over
             # two steps each side: the trivial Floquet pair's drift is that of this difference
-            velocity_end = self._end_velocity(kick, data, (q, p, modal_force, d), before_end, lengths, step)
+            velocity_end = self._end_velocity(kick, data, (q, p, modal_force), before_end, lengths, step)
             images = None
             if with_tangents:
                 # a kick at every substep's end; its length is the mean of the substeps beside it
@@ -505,11 +505,11 @@ class ModalSplittingIntegrator(AbstractIntegrator):
     def _partial(self, kick: _Kick, data: _ModalData, state: tuple, lengths: Sequence[float]) -> torch.Tensor:
         """State after Strang substeps of ``lengths`` [s] from a grid state (output only; the grid,
         and so the map over the full period, does not depend on the output times)."""
-        q, p, modal_force, d = state
+        q, p, modal_force = state
         for length in lengths:
             cos, sin_over, omega_sin = _rotation(data.omega, length)
             p = p - 0.5 * length * modal_force
             q, p = cos * q + sin_over * p, cos * p - omega_sin * q
-            modal_force, d, force, _ = kick(q, with_stiffness=False)
+            modal_force, _, force, _ = kick(q, with_stiffness=False, remember=False)
             p = p - 0.5 * length * modal_force
         return self._physical(kick, data, q, p, force)
