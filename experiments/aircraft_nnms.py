@@ -151,6 +151,9 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--steps-per-period", type=int, default=256)
     parser.add_argument("--cutoff-hz", type=float, default=1500.0)
     parser.add_argument("--splitting-order", type=int, choices=(2, 4), default=2)
+    parser.add_argument("--tongue-stability", action=argparse.BooleanOptionalAction, default=True,
+                        help="Floquet stability and events on the followed tongues too (--no-tongue-stability: "
+                             "faster, the tongues' Floquet events cost more than the tongues)")
     parser.add_argument("--cache", type=Path, default=Path.home() / ".cache" / "torchnnm" / "reduction",
                         help="Craig-Bampton cache folder")
     return parser.parse_args()
@@ -238,8 +241,7 @@ def backbone(spec: NnmSpec, mode: int, args: argparse.Namespace, model: Structur
     else:
         config = nnm_config(args, spec)
         torsion = spec.key == TORSION and bool(args.tongue_ratios)
-        # tongues without stability analysis: their Floquet events would cost more than the tongues
-        tongue_config = replace(config, detection=DetectionConfig(enabled=False))
+        tongue_config = config if args.tongue_stability else replace(config, detection=DetectionConfig(enabled=False))
         result = compute_branch(model, mode=mode, config=config, integrator=integrator,
                                 energy_start=spec.energy_start, out=folder,
                                 follow_tongues=args.tongue_points if torsion else 0,
