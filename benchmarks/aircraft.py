@@ -26,8 +26,9 @@ and as its last line ``backbone_s=<median> tongue_s=<median> dofs=<n> accuracy=<
 frequency error of the checked points> stability=on`` (``nan`` when the branch did not reach the
 tongue).
 
-Integrator: the fourth-order composition of the modal splitting (``--order 4``) at the step count
-its longest substep needs (``--max-step-phase``), modes above ``--cutoff-hz`` condensed.
+Integrator: the fourth-order composition of the modal splitting (``--order 4``) at 200 steps per
+period (``--steps``; 166 would satisfy ``--max-step-phase 1`` but leave 1.4e-6 of frequency error at
+the tongue), modes above ``--cutoff-hz`` condensed.
 """
 from __future__ import annotations
 
@@ -110,8 +111,8 @@ def main() -> None:
                         help="aircraft.toml of a 1000-mode reduction for the scaling row (default: synthetic)")
     parser.add_argument("--backbone-repeats", type=int, default=1)
     parser.add_argument("--order", type=int, default=4, choices=(2, 4), help="modal splitting order")
-    parser.add_argument("--steps", type=int, default=1, help="smallest number of steps per period")
-    parser.add_argument("--max-step-phase", type=float, default=1.3,
+    parser.add_argument("--steps", type=int, default=200, help="smallest number of steps per period")
+    parser.add_argument("--max-step-phase", type=float, default=1.0,
                         help="largest omega h of a dynamic mode in one substep [rad]")
     parser.add_argument("--cutoff-hz", type=float, default=1500.0)
     parser.add_argument("--amplitude", type=float, default=1e-4, help="connection deformation [m]")

@@ -18,7 +18,6 @@ units of length and mass. Non-convergence is returned as a result, never raised.
 from __future__ import annotations
 
 import math
-
 from dataclasses import dataclass, field
 
 import torch
