@@ -155,7 +155,8 @@ def main() -> None:
         print(f"without stability analysis: backbone_s={results[False][0]:.1f} tongue_s={results[False][1]:.1f}")
     backbone, tongue_s, branches = results[True]
     reference = replace(integrator, steps_per_period=4 * integrator.step_count(model, period))
-    accuracy = max((frequency_error(model, start, reference, points) for points in branches if points), default=math.nan)
+    errors = [frequency_error(model, start, reference, points) for points in branches if points]
+    accuracy = math.nan if not errors or any(math.isnan(e) for e in errors) else max(errors)
     print(f"backbone_s={backbone:.1f} tongue_s={tongue_s:.1f} dofs={model.n_dofs} accuracy={accuracy:.1e} stability=on")
 
 
