@@ -283,6 +283,7 @@ def _propagate_tangents(
     kicked = torch.cat([kick.dynamic, kick.dynamic])  # (2n,) columns of U that kicks change
     u_full = torch.cat([dq, dp], dim=-1)
     u, u_fixed = u_full[:, kicked], u_full[:, ~kicked]
+    coupling_twice = coupling.repeat(1, 2)  # (m_e, 2n): the kick acts on dq and dp alike
     for start in range(0, len(times), _TANGENT_BLOCK):
         block = slice(start, start + _TANGENT_BLOCK)
         cos, sin_over, _ = _rotations(omega, times[block])
@@ -290,12 +291,13 @@ def _propagate_tangents(
         reach_map = torch.cat([coupling * cos.unsqueeze(1), coupling * sin_over.unsqueeze(1)], dim=-1)
         reach_map = reach_map.reshape(size * m_e, 2 * n).T  # (2n, b m_e), columns per kick then element
         w = weights[block].reshape(size, 1, 1)
-        update = torch.cat([w * sin_over.unsqueeze(1), -w * cos.unsqueeze(1)], dim=-1) * coupling.repeat(1, 2)
+        update = torch.cat([w * sin_over.unsqueeze(1), -w * cos.unsqueeze(1)], dim=-1) * coupling_twice
         update = update.reshape(size * m_e, 2 * n)[:, kicked]  # (b m_e, 2n_D)
-        reach_start = u @ reach_map[kicked]
+        reach_kicked = reach_map[kicked]
+        reach_start = u @ reach_kicked
         if u_fixed.shape[1]:
             reach_start += u_fixed @ reach_map[~kicked]
-        interaction = update @ reach_map[kicked]
+        interaction = update @ reach_kicked
         forces = torch.empty(m, size * m_e, dtype=u.dtype)
         for j in range(size):
             columns = slice(j * m_e, (j + 1) * m_e)
@@ -456,7 +458,7 @@ class ModalSplittingIntegrator(AbstractIntegrator):
                 remainder = (target - whole) * step
                 if remainder > 1e-9 * step:
                     outputs.append(self._partial(kick, data, (q, p, modal_force),
-                                                 [remainder * c for c in composition(self.order)]))
+                                                 [remainder * c for c in composition(self.order)])[0])
                 else:
                     outputs.append(self._physical(kick, data, q, p, force))
             # the discrete orbit's time derivative at t = period: central difference over the
@@ -496,15 +498,17 @@ class ModalSplittingIntegrator(AbstractIntegrator):
         """``dz/dt`` at the last grid state ``state`` from the grid states ``before`` it (the last
         two, or one when there is one step) and the steps after it: the central difference of
         fourth order (of second order with one step)."""
-        after = [self._partial(kick, data, state, lengths)]
+        one, state = self._partial(kick, data, state, lengths)
         if len(before) < 2:
-            return (after[0] - before[-1]) / (2.0 * step)
-        after.append(self._partial(kick, data, state, list(lengths) * 2))
-        return (8.0 * (after[0] - before[-1]) - (after[1] - before[-2])) / (12.0 * step)
+            return (one - before[-1]) / (2.0 * step)
+        two, _ = self._partial(kick, data, state, lengths)
+        return (8.0 * (one - before[-1]) - (two - before[-2])) / (12.0 * step)
 
-    def _partial(self, kick: _Kick, data: _ModalData, state: tuple, lengths: Sequence[float]) -> torch.Tensor:
-        """State after Strang substeps of ``lengths`` [s] from a grid state (output only; the grid,
-        and so the map over the full period, does not depend on the output times)."""
+    def _partial(self, kick: _Kick, data: _ModalData, state: tuple, lengths: Sequence[float]
+                 ) -> tuple[torch.Tensor, tuple]:
+        """Physical state after Strang substeps of ``lengths`` [s] from the modal state ``(q, p,
+        modal force)``, and that modal state (output only; the grid, and so the map over the full
+        period, does not depend on the output times)."""
         q, p, modal_force = state
         for length in lengths:
             cos, sin_over, omega_sin = _rotation(data.omega, length)
@@ -512,4 +516,4 @@ class ModalSplittingIntegrator(AbstractIntegrator):
             q, p = cos * q + sin_over * p, cos * p - omega_sin * q
             modal_force, _, force, _ = kick(q, with_stiffness=False, remember=False)
             p = p - 0.5 * length * modal_force
-        return self._physical(kick, data, q, p, force)
+        return self._physical(kick, data, q, p, force), (q, p, modal_force)
