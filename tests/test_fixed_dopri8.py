@@ -134,7 +134,19 @@ def test_an_escaping_orbit_raises_integration_error():
     model = StructuralModel(torch.eye(1, dtype=torch.float64), torch.eye(1, dtype=torch.float64),
                             [CubicSpring(1, [0], -1.0)])
     z0 = torch.tensor([1.2, 0.0], dtype=torch.float64)  # beyond the crest at x = 1
-    with pytest.raises(IntegrationError, match="escapes|not finite|steps"):
+    with pytest.raises(IntegrationError, match="escapes|not finite|steps") as caught:
+        Flow(model, FixedStepDopri8Integrator()).evaluate(z0, 2.0 * np.pi)
+    assert "stiff" not in str(caught.value)  # the model's only mode takes 512 steps easily
+
+
+def test_a_model_too_stiff_for_explicit_steps_is_named_with_the_integrator_that_fits():
+    """A 1 rad/s mode beside a 1e4 rad/s one: over a 2 pi period the stiff mode needs
+    1e4 * 2 pi / 3.7 = 16982 steps of Dormand-Prince 8 (its imaginary-axis stability limit)."""
+    model = StructuralModel(torch.eye(2, dtype=torch.float64),
+                            torch.tensor([[1.0, 0.0], [0.0, 1e8]], dtype=torch.float64), [CubicSpring(2, [0], 0.1)])
+    z0 = torch.tensor([0.5, 1e-6, 0.0, 0.0], dtype=torch.float64)
+    with pytest.raises(IntegrationError, match=r"stiff: its highest linear frequency, 1592 Hz, needs at least "
+                                               r"16982 explicit steps per period; the modal_splitting"):
         Flow(model, FixedStepDopri8Integrator()).evaluate(z0, 2.0 * np.pi)
 
 

@@ -127,3 +127,94 @@ def test_dmig_matrices_that_nastran_wrote_to_output2_read_like_their_punch_input
                                      f'stiffness = "{data / "matrix.op2"}:MPATRN"\n')
     with pytest.raises(ModelFileError, match=r"\[model\]\.stiffness: stiffness must be symmetric"):
         load_model(tmp_path / "m.toml")
+
+
+EXTSEOUT_DATA = Path(pyyeti.__file__).parent / "tests" / "nas2cam_extseout"
+
+
+def extseout_file(name: str) -> Path:
+    """A file of pyyeti's NX NASTRAN superelement runs (inboard and outboard components, each
+    reduced by Craig-Bampton onto grids 3, 11, 19, 27 plus modal SPOINTs, then assembled)."""
+    path = EXTSEOUT_DATA / name
+    if not path.is_file():
+        pytest.skip(f"pyyeti's NASTRAN superelement test data is not installed ({path})")
+    return path
+
+
+def test_uset_of_a_nas2cam_run_labels_op4_matrices_and_the_frequencies_are_nastrans(tmp_path):
+    """The assembled residual's ``KAA`` / ``MAA`` (OP4) with the a-set of the run's USET table
+    (OP2). Reference: the eigenvalues NASTRAN itself computed from these matrices (``LAMBDA``)."""
+    op4_file, op2_file = extseout_file("nas2cam.op4"), extseout_file("nas2cam.op2")
+    (tmp_path / "m.toml").write_text(
+        f'[model]\nmass = "{op4_file}:MAA"\nstiffness = "{op4_file}:KAA"\ndofs = "{op2_file}"\n'
+        '[[nonlinearity]]\ntype = "cubic_spring"\ndofs = ["3:1", "11:1"]\nk3 = -1.0\n')
+    model = load_model(tmp_path / "m.toml")
+    labels = model.dof_labels
+    assert len(labels) == 54
+    assert labels[:2] == ("q:1995001", "q:1995002") and labels[22:24] == ("3:1", "3:2")
+    assert labels[-1] == "q:2995008"
+    assert list(model.elements[0].dofs) == [22, 28]  # "3:1" and "11:1" of the nonlinearity table
+    nastran = np.sort(op4.read(str(op4_file))["lambda"].ravel())
+    ours = np.sort(scipy.linalg.eigh(model.stiffness.detach().numpy(), model.mass.detach().numpy(),
+                                     eigvals_only=True))
+    elastic = nastran > 1.0  # the six rigid-body eigenvalues are round-off (|lambda| < 4e-8)
+    assert elastic.sum() == 48
+    # LAMBDA is stored in single precision: agreement to one float32 unit in the last place.
+    np.testing.assert_allclose(ours[elastic], nastran[elastic], rtol=np.finfo(np.float32).eps)
+    assert np.abs(ours[~elastic]).max() < 1e-5 * nastran[elastic].min()
+
+
+def test_asm_file_of_an_external_superelement_labels_its_op4_matrices(tmp_path):
+    """The outboard component's ``KXX`` / ``MXX`` with the DOF order of its ``.asm`` file (SECONCT:
+    grids 3, 11, 19, 27, then SPOINTs 1995001-1995022). Reference: the fixed-interface eigenvalues
+    that NASTRAN printed for the component (``outboard.out``, read by pyyeti's f06 reader); in a
+    Craig-Bampton matrix they are the stiffness on the modal DOFs."""
+    op4_file, asm_file = extseout_file("outboard.op4"), extseout_file("outboard.asm")
+    (tmp_path / "m.toml").write_text(
+        f'[model]\nmass = "{op4_file}:MXX"\nstiffness = "{op4_file}:KXX"\ndofs = "{asm_file}"\n'
+        '[[nonlinearity]]\ntype = "cubic_spring"\ndofs = ["q:1995001"]\nk3 = 1.0\n')
+    model = load_model(tmp_path / "m.toml")
+    labels = model.dof_labels
+    assert labels[:7] == ("3:1", "3:2", "3:3", "3:4", "3:5", "3:6", "11:1") and labels[23] == "27:6"
+    assert labels[24:] == tuple(f"q:{1995001 + i}" for i in range(22))
+    assert list(model.elements[0].dofs) == [24]
+    printed = bulk.rdeigen(str(extseout_file("outboard.out")))[0]["eigenvalue"].to_numpy()
+    modal = np.diag(model.stiffness.detach().numpy())[24:]
+    np.testing.assert_allclose(modal, printed, rtol=5e-7)  # the f06 prints 7 significant digits
+
+
+def test_dof_set_errors_name_the_file_and_what_is_expected(tmp_path):
+    op4_file, op2_file = extseout_file("nas2cam.op4"), extseout_file("nas2cam.op2")
+    dmig_op2 = Path(pyyeti.__file__).parent / "tests" / "nastran_dmig_data" / "matrix.op2"
+
+    def error(dofs: str) -> str:
+        (tmp_path / "m.toml").write_text(f'[model]\nmass = "{op4_file}:MAA"\nstiffness = "{op4_file}:KAA"\n'
+                                         f'dofs = "{dofs}"\n')
+        with pytest.raises(ModelFileError) as caught:
+            load_model(tmp_path / "m.toml")
+        return str(caught.value)
+
+    assert "[model].dofs: DOF set file not found" in error("missing.asm")
+    assert "no superelement 7; the file holds [0, 101, 102]" in error(f"{op2_file}:7")
+    assert "holds 46 DOFs, the matrices 54" in error(f"{op2_file}:101")
+    if dmig_op2.is_file():
+        assert "no USET tables of a NAS2CAM run" in error(str(dmig_op2))
+    assert "must be a list of strings" in error("labels.txt")
+
+
+def test_matrix_data_block_written_by_output2_is_read_when_the_op2_has_no_such_dmig(tmp_path):
+    """``KHH`` (the modal stiffness of the assembly run, written by ``PARAM,POST,-1``) with a unit
+    modal mass. Reference: the generalised stiffnesses NASTRAN printed for that run (f06)."""
+    op2_file = extseout_file("assemble.op2")
+    np.savez(tmp_path / "unit_mass.npz", np.eye(54))
+    (tmp_path / "m.toml").write_text(f'[model]\nmass = "unit_mass.npz"\nstiffness = "{op2_file}:khh"\n')
+    model = load_model(tmp_path / "m.toml")
+    printed = bulk.rdeigen(str(extseout_file("assemble.out")))[0]
+    elastic = printed["eigenvalue"].to_numpy() > 1.0
+    ours = np.diag(model.stiffness.detach().numpy())
+    np.testing.assert_allclose(ours[elastic], printed["genstif"].to_numpy()[elastic], rtol=5e-7)  # 7 digits
+    cycles = model.linear_modes().freq_hz
+    np.testing.assert_allclose(cycles[-48:], printed["cycles"].to_numpy()[elastic], rtol=5e-7)
+    (tmp_path / "m.toml").write_text(f'[model]\nmass = "unit_mass.npz"\nstiffness = "{op2_file}:MHH"\n')
+    with pytest.raises(ModelFileError, match=r"no matrix named 'MHH'; the file holds \['KHH'\]"):
+        load_model(tmp_path / "m.toml")

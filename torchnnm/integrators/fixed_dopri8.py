@@ -58,6 +58,9 @@ _ESCAPE_CHECK_EVERY = 16
 """Steps between checks that the state stays within ``ESCAPE_FACTOR`` x the orbit's scale."""
 _MAX_CHOICES = 6
 """Integrations one call may spend finding its step count (one when the count stays put)."""
+_STABLE_STEP_TIMES_OMEGA = 3.7
+"""Largest ``h omega`` for which Dormand-Prince 8 keeps an undamped mode: its stability function
+satisfies ``|R(i y)| <= 1 + 1e-6`` up to ``y = 3.70`` on the imaginary axis."""
 _BLOCK_DOFS = 16
 """From this many DOFs on, tangent rates use the operator's blocks ``[[0, I], [-M^-1 K, 0]]`` instead
 of one dense product (fewer operations matter less than fewer multiply-adds there)."""
@@ -350,7 +353,9 @@ class FixedStepDopri8Integrator(AbstractIntegrator):
         if not converged:
             acceptable = [i for i, (_, e) in tried.items() if e <= 1.0]
             if not acceptable and failure is not None and all(run is None for run, _ in tried.values()):
-                raise IntegrationError(f"{failure} at every step count up to {_grid_value(max(tried))} per period")
+                most = _grid_value(max(tried))
+                raise IntegrationError(f"{failure} at every step count up to {most} per period"
+                                       f"{_stiffness_hint(model, period, most)}")
             if not acceptable:
                 raise IntegrationError(f"fixed_dopri8: no step count up to {_grid_value(max(tried))} per period "
                                        f"reached rtol={self.rtol:g}")
@@ -468,6 +473,18 @@ class _Run:
     def error_ratio(self, rtol: float, tangent_rtol: float) -> float:
         """Largest per-step embedded error estimate over its tolerance, trajectory or tangent rows."""
         return max(float(self.trajectory_error) / rtol, float(self.tangent_error) / tangent_rtol)
+
+
+def _stiffness_hint(model: StructuralModel, period: float, steps: int) -> str:
+    """Why an explicit step count of ``steps`` per period cannot hold the model's stiffest mode, or
+    ``""`` when it can."""
+    omega_max = float(model.linear_modes().omega.max())
+    needed = omega_max * period / _STABLE_STEP_TIMES_OMEGA
+    if needed <= steps:
+        return ""
+    return (f"; the model is stiff: its highest linear frequency, {omega_max / (2 * math.pi):.4g} Hz, needs at "
+            f"least {math.ceil(needed)} explicit steps per period; the modal_splitting integrator "
+            "(--integrator modal_splitting) integrates the linear part exactly")
 
 
 def _check_bounds(y: torch.Tensor, bound: torch.Tensor) -> None:

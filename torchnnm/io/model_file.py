@@ -7,7 +7,8 @@ Example::
     mass = [[1.0, 0.0], [0.0, 1.0]]      # inline array, "M.mtx" / "M.npz" relative to this file, or a
                                          # NASTRAN matrix "model.op4:MAA" / "model.pch:MAAX" (io.nastran_matrices)
     stiffness = [[2.0, -1.0], [-1.0, 2.0]]
-    dofs = ["1:1", "2:1"]                # optional labels "node:component"
+    dofs = ["1:1", "2:1"]                # optional labels "node:component", or the NASTRAN file that holds
+                                         # the DOF set: "se.asm", "nas2cam.op2[:SE]" (io.nastran_matrices)
     [[nonlinearity]]
     type = "cubic_spring"
     dofs = ["1:1"]                       # one label: to ground; two labels: relative
@@ -29,7 +30,7 @@ import scipy.linalg
 from ..elements import ELEMENT_TYPES, AbstractElement, ElementSpecError
 from ..model import ModelError, StructuralModel
 from .matrices import MatrixReadError, read_matrix
-from .nastran_matrices import read_nastran_matrix, split_reference
+from .nastran_matrices import read_nastran_dofs, read_nastran_matrix, split_dof_set_reference, split_reference
 
 _MODEL_KEYS = {"name", "mass", "stiffness", "dofs"}
 _DAMPING_KEYS = {"rayleigh", "modal"}
@@ -125,8 +126,19 @@ def _labels(path: Path, table: dict[str, Any], n: int, from_matrices: list[str] 
     labels = table.get("dofs")
     if labels is None:
         return list(from_matrices) if from_matrices is not None else [str(i) for i in range(n)]
+    reference = split_dof_set_reference(labels) if isinstance(labels, str) else None
+    if reference is not None:
+        try:
+            labels = read_nastran_dofs(path.parent / reference[0], reference[1])
+        except MatrixReadError as err:
+            raise ModelFileError(path, "[model].dofs", str(err)) from None
+        if len(labels) != n:
+            raise ModelFileError(path, "[model].dofs", f"the DOF set of {reference[0]} holds {len(labels)} DOFs, "
+                                                       f"the matrices {n}; they must be on the same set")
+        return labels
     if not isinstance(labels, list) or not all(isinstance(s, str) for s in labels):
-        raise ModelFileError(path, "[model].dofs", 'must be a list of strings like "12:3"')
+        raise ModelFileError(path, "[model].dofs", 'must be a list of strings like "12:3", or a NASTRAN file '
+                                                   'that holds the DOF set ("se.asm", "nas2cam.op2", "nas2cam.op2:SE")')
     if len(labels) != n:
         raise ModelFileError(path, "[model].dofs", f"must hold {n} labels (one per DOF), got {len(labels)}")
     duplicates = sorted({s for s in labels if labels.count(s) > 1})
