@@ -3,6 +3,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 OUT ?= runs/twodof
+TEST_WORKERS ?= 2
 
 .PHONY: setup demo test benchmark
 
@@ -20,9 +21,11 @@ demo: setup
 	$(BIN)/torchnnm backbone twodof --mode 1 --energy-max 100 --out $(OUT)/s11p
 	$(BIN)/torchnnm backbone twodof --mode 2 --energy-max 100 --out $(OUT)/s11m
 
-# One BLAS/OpenMP thread: on a shared 2-core machine extra threads slow small dense solves ~50x.
+# One BLAS/OpenMP thread per process: on a shared 2-core machine extra threads slow small dense
+# solves ~50x. The tests run in TEST_WORKERS processes (pytest-xdist), one test file per process at
+# a time, so module fixtures are computed once.
 test: setup
-	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 $(BIN)/python -m pytest -q
+	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 benchmark: setup
 	$(BIN)/python benchmarks/engine.py
