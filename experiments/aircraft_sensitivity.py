@@ -1,22 +1,25 @@
-"""Which tank connection the aircraft's wing-torsion NNM is most sensitive to: d f / d k3 by autograd.
+"""Which tank connection and which tank the aircraft's wing-torsion NNM is most sensitive to, by autograd.
 
     python experiments/aircraft_sensitivity.py --model runs/aircraft/aircraft.toml --out DIR
-        [--energies 1,3,6] [--check]
+        [--energies 1,3,6] [--check] [--no-fuel-mass]
 
 For the symmetric wing torsion NNM of the reduced aircraft (``experiments/aircraft_build.py``), at
-each energy: ``torchnnm.nnm_at_energy`` with the four tank connections' ``k3`` selected, then
-``torch.autograd.grad`` of its frequency, the derivatives at fixed energy (forward-mode parameter
-tangents of the modal splitting map), timed against one shooting iteration (one period with the
-monodromy) at the same point.
-Writes ``DIR/sensitivity.csv`` (``energy_j, freq_hz, connection, parameter, dfreq_dk3,
-relative_sensitivity, fd_dfreq_dk3``; relative = ``k3 / f * df/dk3``) and ``DIR/sensitivity.png``
-(relative sensitivities per connection and energy), and ranks the connections.
+each energy: ``torchnnm.nnm_at_energy`` with the four tank connections' ``k3`` and the reduced mass
+matrix selected, then ``torch.autograd.grad`` of its frequency, the derivatives at fixed energy.
+The fuel mass of each tip tank enters the reduced mass as ``M + m_fuel D`` (``fuel_mass.npz``
+beside the model, written by the build), so ``df/dm_fuel = sum(df/dM * D)``. With the mass
+selected the derivatives come from one reverse pass through the modal splitting's own map as a
+graph (``--no-fuel-mass``: the connections alone, by forward-mode parameter tangents); they are
+timed against one shooting iteration (one period with the monodromy) at the same point.
+Writes ``DIR/sensitivity.csv`` (``energy_j, freq_hz, location, parameter, value, dfreq_dp,
+relative_sensitivity, fd_dfreq_dp``; relative = ``p / f * df/dp``) and ``DIR/sensitivity.png``
+(relative sensitivities per location and energy), and ranks them.
 
-``--check`` adds central finite differences (steps 5 % and 10 % of ``k3``, Richardson) of orbits
-re-converged at the same energy on the changed model (Newton to 1e-12 with the energy row, from
-the unchanged orbit): an independent route to the same derivative. The frequency moves by only
-~1e-5 of itself for such a change, so the re-convergence must be tight (at the default 1e-9 the
-differences were 1e-4 off).
+``--check`` adds central finite differences (steps 5 % and 10 % of the parameter, Richardson) of
+orbits re-converged at the same energy on the changed model (Newton to 1e-12 with the energy row,
+from the unchanged orbit): an independent route to the same derivative. The frequency moves by
+only ~1e-5 of itself for such a change, so the re-convergence must be tight (at the default 1e-9
+the differences were 1e-4 off).
 """
 from __future__ import annotations
 
@@ -29,6 +32,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from torchnnm import nnm_at_energy  # noqa: E402
@@ -43,9 +47,10 @@ from torchnnm.newton import NewtonConfig, UnknownScaling, correct  # noqa: E402
 from torchnnm.shooting import ShootingProblem, VelocityPhase  # noqa: E402
 
 
-def reconverged_frequency(model_file: Path, name: str, delta: float, point, integrator) -> float:  # noqa: ANN001
-    """Frequency [Hz] at the point's energy of the model with parameter ``name`` changed by ``delta``,
-    Newton-corrected from the point's orbit with the energy row."""
+def reconverged_frequency(model_file: Path, name: str, delta, point, integrator) -> float:  # noqa: ANN001
+    """Frequency [Hz] at the point's energy of the model with parameter ``name`` changed by ``delta``
+    (a number, or a tensor of the parameter's shape), Newton-corrected from the point's orbit with
+    the energy row."""
     model = load_model(model_file)
     with torch.no_grad():
         model.get_parameter(name).add_(delta)
@@ -59,6 +64,13 @@ def reconverged_frequency(model_file: Path, name: str, delta: float, point, inte
     return 1.0 / result.evaluation.period
 
 
+def richardson(derivative_step, h: float) -> float:  # noqa: ANN001 - a function of the step
+    """Central differences at ``h`` and ``2 h`` combined to fourth order."""
+    d1 = (derivative_step(h) - derivative_step(-h)) / (2 * h)
+    d2 = (derivative_step(2 * h) - derivative_step(-2 * h)) / (4 * h)
+    return (4 * d1 - d2) / 3
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", type=Path, default=Path("runs/aircraft/aircraft.toml"))
@@ -67,6 +79,7 @@ def main() -> None:
     parser.add_argument("--steps-per-period", type=int, default=256)
     parser.add_argument("--cutoff-hz", type=float, default=1500.0)
     parser.add_argument("--check", action="store_true", help="also finite differences of re-converged orbits")
+    parser.add_argument("--no-fuel-mass", action="store_true", help="the tank connections' k3 only")
     args = parser.parse_args()
     torch.set_num_threads(1)
     energies = [float(e) for e in args.energies.split(",")]
@@ -75,10 +88,21 @@ def main() -> None:
     names = [name for name, _ in model.named_parameters() if name.endswith(".k3")]
     for name in names:
         model.get_parameter(name).requires_grad_()
+    tanks: dict[str, torch.Tensor] = {}
+    fuel_mass = float("nan")
+    if not args.no_fuel_mass:
+        patterns_file = args.model.parent / "fuel_mass.npz"
+        if not patterns_file.is_file():
+            raise SystemExit(f"{patterns_file}: not found; rebuild the model with experiments/aircraft_build.py "
+                             "or give --no-fuel-mass")
+        with np.load(patterns_file) as stored:
+            fuel_mass = float(stored["fuel_mass"])
+            tanks = {side: torch.as_tensor(stored[side]) for side in ("right", "left")}
+        model.mass.requires_grad_()
     integrator = ModalSplittingIntegrator(steps_per_period=args.steps_per_period, cutoff_hz=args.cutoff_hz)
     config = ContinuationConfig(detection=DetectionConfig(enabled=False))
     print(f"{args.model}: {model.n_dofs} DOFs; symmetric wing torsion = mode {mode} ({linear_hz:.4f} Hz); "
-          f"parameters {names}")
+          f"parameters {names}" + (f" and the fuel mass of each tank ({fuel_mass:g} kg)" if tanks else ""))
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []
     for energy in energies:
@@ -86,7 +110,8 @@ def main() -> None:
         point = nnm_at_energy(model, mode=mode, energy=energy, integrator=integrator, config=config)
         solved = time.perf_counter() - began
         began = time.perf_counter()
-        gradients = torch.autograd.grad(point.freq_hz, [model.get_parameter(n) for n in names])
+        leaves = [model.get_parameter(n) for n in names] + ([model.mass] if tanks else [])
+        gradients = torch.autograd.grad(point.freq_hz, leaves)
         backward = time.perf_counter() - began
         freq = float(point.freq_hz.detach())
         frozen = load_model(args.model)
@@ -96,43 +121,48 @@ def main() -> None:
         shooting = time.perf_counter() - began
         print(f"{energy:g} J: {freq:.6f} Hz (continuation {solved:.1f} s; derivatives {backward:.2f} s = "
               f"{backward / shooting:.2f} shooting iterations of {shooting:.2f} s)")
+        studied = []  # (location, parameter, value, df/dp, change of the model per unit of p)
         for name, gradient in zip(names, gradients):
-            k3 = float(model.get_parameter(name).detach())
             element = model.elements[int(name.split(".")[1])]
             connection = "-".join(model.dof_labels[d] for d in element.dofs)
-            row = {"energy_j": energy, "freq_hz": freq, "connection": connection, "parameter": name,
-                   "dfreq_dk3": float(gradient), "relative_sensitivity": k3 / freq * float(gradient),
-                   "fd_dfreq_dk3": float("nan")}
+            studied.append((connection, name, float(model.get_parameter(name).detach()), float(gradient), name, 1.0))
+        for side, pattern in tanks.items():
+            studied.append((f"{side} tank", f"fuel_mass.{side}", fuel_mass, float((gradients[-1] * pattern).sum()),
+                            "mass", pattern))
+        for location, parameter, value, derivative, target, direction in studied:
+            row = {"energy_j": energy, "freq_hz": freq, "location": location, "parameter": parameter, "value": value,
+                   "dfreq_dp": derivative, "relative_sensitivity": value / freq * derivative,
+                   "fd_dfreq_dp": float("nan")}
             if args.check:
-                h = 0.05 * abs(k3)
-                d1 = (reconverged_frequency(args.model, name, h, point, integrator)
-                      - reconverged_frequency(args.model, name, -h, point, integrator)) / (2 * h)
-                d2 = (reconverged_frequency(args.model, name, 2 * h, point, integrator)
-                      - reconverged_frequency(args.model, name, -2 * h, point, integrator)) / (4 * h)
-                row["fd_dfreq_dk3"] = (4 * d1 - d2) / 3
+                row["fd_dfreq_dp"] = richardson(
+                    lambda h: reconverged_frequency(args.model, target, h * direction, point, integrator),  # noqa: B023
+                    0.05 * abs(value))
             rows.append(row)
-            check = (f"; finite differences {row['fd_dfreq_dk3']:.6e} (relative difference "
-                     f"{abs(row['dfreq_dk3'] / row['fd_dfreq_dk3'] - 1):.1e})") if args.check else ""
-            print(f"  {connection:>14} {name}: df/dk3 = {row['dfreq_dk3']:.6e} Hz m^3/N, k3/f df/dk3 = "
+            check = (f"; finite differences {row['fd_dfreq_dp']:.6e} (relative difference "
+                     f"{abs(row['dfreq_dp'] / row['fd_dfreq_dp'] - 1):.1e})") if args.check else ""
+            print(f"  {location:>14} {parameter}: df/dp = {row['dfreq_dp']:.6e}, p/f df/dp = "
                   f"{row['relative_sensitivity']:.4e}{check}")
     with (args.out / "sensitivity.csv").open("w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    ranking = sorted({r["connection"] for r in rows},
-                     key=lambda c: -max(abs(r["relative_sensitivity"]) for r in rows if r["connection"] == c))
-    print("connections by largest |k3/f df/dk3|: " + ", ".join(ranking))
-    figure, axis = plt.subplots(figsize=(7, 4))
+    labels = list(dict.fromkeys(f"{r['location']} {r['parameter'].rsplit('.', 1)[-1]}" for r in rows))
+
+    def label(row: dict) -> str:
+        return f"{row['location']} {row['parameter'].rsplit('.', 1)[-1]}"
+
+    ranking = sorted(labels, key=lambda c: -max(abs(r["relative_sensitivity"]) for r in rows if label(r) == c))
+    print("by largest |p/f df/dp|: " + ", ".join(ranking))
+    figure, axis = plt.subplots(figsize=(8, 4))
     width = 0.8 / len(energies)
-    connections = list(dict.fromkeys(r["connection"] for r in rows))
     for index, energy in enumerate(energies):
-        values = [next(abs(r["relative_sensitivity"]) for r in rows if r["energy_j"] == energy and r["connection"] == c)
-                  for c in connections]
-        axis.bar([k + index * width for k in range(len(connections))], values, width, label=f"{energy:g} J")
-    axis.set_xticks([k + 0.4 - width / 2 for k in range(len(connections))], connections, rotation=15)
-    axis.set_ylabel("|k3 / f  df / dk3|")
+        values = [next(abs(r["relative_sensitivity"]) for r in rows if r["energy_j"] == energy and label(r) == c)
+                  for c in labels]
+        axis.bar([k + index * width for k in range(len(labels))], values, width, label=f"{energy:g} J")
+    axis.set_xticks([k + 0.4 - width / 2 for k in range(len(labels))], labels, rotation=20, fontsize=8)
+    axis.set_ylabel("|p / f  df / dp|")
     axis.set_yscale("log")
-    axis.set_title(f"Symmetric wing torsion NNM (mode {mode}): sensitivity to each tank connection's k3")
+    axis.set_title(f"Symmetric wing torsion NNM (mode {mode}): sensitivity to the connections' k3 and the fuel")
     axis.legend()
     figure.tight_layout()
     figure.savefig(args.out / "sensitivity.png", dpi=120)

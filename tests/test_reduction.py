@@ -4,6 +4,7 @@ from __future__ import annotations
 import csv
 import json
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ import scipy.sparse
 
 from torchnnm.elements import CubicSpring
 from torchnnm.fem import AircraftConfig, build_aircraft
-from torchnnm.fem.export import write_model_files
+from torchnnm.fem.export import fuel_mass_patterns, write_model_files
 from torchnnm.io import load_model
 from torchnnm.reduction import (
     ReductionError,
@@ -144,3 +145,25 @@ def test_exported_model_file_loads_with_the_tank_springs(reduced_airframe, tmp_p
         rows = list(csv.DictReader(handle))
     assert list(rows[0]) == ["mode", "freq_hz", "description"]
     assert float(rows[9]["freq_hz"]) == pytest.approx(expected[9], rel=1e-5)
+
+
+def test_fuel_mass_patterns_are_the_reduced_change_of_the_assembled_mass(reduced_airframe, tmp_path):
+    """Reference: the airframe assembled again with 1 kg more fuel per tank. Its mass change on the
+    tank nodes (the generator also takes the 2 kg off the fuselage's distributed mass to keep the
+    total), reduced on the same basis ``T' dM T``, is the sum of the two tanks' patterns."""
+    airframe, _, result, accuracy, _, _ = reduced_airframe
+    patterns = fuel_mass_patterns(airframe, result)
+    heavier = build_aircraft(replace(airframe.config, fuel_mass=airframe.config.fuel_mass + 1.0))
+    on_tanks = np.zeros(airframe.n_dofs)
+    on_tanks[[6 * node + c for node in airframe.groups["tanks"] for c in range(6)]] = 1.0
+    tank_change = scipy.sparse.diags(on_tanks) @ (heavier.mass - airframe.mass) @ scipy.sparse.diags(on_tanks)
+    assert tank_change.sum() == pytest.approx(3 * 2.0, rel=1e-12)  # 1 kg per tank in each of x, y, z
+    basis = result.expand(np.eye(result.n_reduced_dofs))
+    change = basis.T @ (tank_change @ basis)
+    np.testing.assert_allclose(patterns["right"] + patterns["left"], change, atol=1e-12 * np.abs(change).max())
+    # the airframe is mirror-symmetric: each tank's share of the change is the same size
+    assert np.trace(patterns["right"]) == pytest.approx(np.trace(patterns["left"]), rel=1e-9)
+    write_model_files(tmp_path, airframe, result, accuracy)
+    stored = np.load(tmp_path / "fuel_mass.npz")
+    np.testing.assert_array_equal(stored["right"], patterns["right"])
+    assert float(stored["fuel_mass"]) == airframe.config.fuel_mass

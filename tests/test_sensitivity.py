@@ -19,6 +19,7 @@ import torch
 from torchnnm import nnm_at_energy
 from torchnnm.elements import ELEMENT_TYPES
 from torchnnm.examples import example_path
+from torchnnm.integrators import ModalSplittingIntegrator
 from torchnnm.io.model_file import load_model
 from torchnnm.model import StructuralModel
 from torchnnm.sensitivity import SensitivityError
@@ -57,7 +58,7 @@ def test_duffing_frequency_derivatives_match_the_elliptic_closed_form(k3, energy
         assert float(value) == pytest.approx(float(reference), rel=1e-7)
 
 
-def _twodof_frequency(energy: float, **changes: float) -> float:
+def _twodof_frequency(energy: float, integrator=None, energy_start=None, **changes: float) -> float:  # noqa: ANN001
     """Frequency of the 2-DOF's in-phase NNM at ``energy`` after changing parameters (no graph)."""
     model = load_model(example_path("twodof"))
     with torch.no_grad():
@@ -69,13 +70,16 @@ def _twodof_frequency(energy: float, **changes: float) -> float:
                 model.stiffness[1, 0] += delta
             elif name == "mass2":
                 model.mass[1, 1] += delta
-        return float(nnm_at_energy(model, mode=1, energy=energy).freq_hz)
+        return float(nnm_at_energy(model, mode=1, energy=energy, integrator=integrator,
+                                   energy_start=energy_start).freq_hz)
 
 
-def _richardson(energy: float, name: str, h: float) -> float:
+def _richardson(energy: float, name: str, h: float, integrator=None, energy_start=None) -> float:  # noqa: ANN001
     """Central difference with step ``h`` and ``2 h`` combined to fourth order."""
-    d1 = (_twodof_frequency(energy, **{name: h}) - _twodof_frequency(energy, **{name: -h})) / (2 * h)
-    d2 = (_twodof_frequency(energy, **{name: 2 * h}) - _twodof_frequency(energy, **{name: -2 * h})) / (4 * h)
+    def f(delta: float) -> float:
+        return _twodof_frequency(energy, integrator, energy_start, **{name: delta})
+    d1 = (f(h) - f(-h)) / (2 * h)
+    d2 = (f(2 * h) - f(-2 * h)) / (4 * h)
     return (4 * d1 - d2) / 3
 
 
@@ -89,6 +93,38 @@ def test_twodof_frequency_derivatives_match_finite_differences_of_re_continuatio
     assert float(d_stiffness[0, 1] + d_stiffness[1, 0]) == pytest.approx(_richardson(energy, "coupling", 0.01),
                                                                          rel=1e-6)
     assert float(d_mass[1, 1]) == pytest.approx(_richardson(energy, "mass2", 0.01), rel=1e-6)
+
+
+def test_modal_splitting_matrix_derivatives_match_the_elliptic_closed_form():
+    """Reverse mode through the splitting's own map as a graph (its modal data from the matrices).
+    At 256 fourth-order steps per period the map's frequency is within 1e-9 of the flow's, so its
+    derivatives must meet the closed form's to the goal of 1e-6."""
+    k, k3, m, energy = 1.3, 0.5, 0.9, 0.8
+    model = duffing(k, k3, m).requires_grad_()
+    integrator = ModalSplittingIntegrator(steps_per_period=256, order=4)
+    point = nnm_at_energy(model, mode=1, energy=energy, integrator=integrator, energy_start=0.75)
+    params = dict(model.named_parameters())
+    got = torch.autograd.grad(point.freq_hz, [params["nonlinearity.0.k3"], params["stiffness"], params["mass"]])
+    mpmath.mp.dps = 40
+    assert float(point.freq_hz.detach()) == pytest.approx(float(duffing_frequency(k3, k, m, energy)), rel=1e-9)
+    references = [mpmath.diff(lambda q: duffing_frequency(q, k, m, energy), k3),
+                  mpmath.diff(lambda q: duffing_frequency(k3, q, m, energy), k),
+                  mpmath.diff(lambda q: duffing_frequency(k3, k, q, energy), m)]
+    for value, reference in zip(got, references):
+        assert float(value) == pytest.approx(float(reference), rel=1e-6)
+
+
+def test_modal_splitting_with_a_condensed_mode_mass_derivative_matches_finite_differences():
+    """The 2-DOF with its second mode (0.276 Hz) condensed statically (cutoff 0.2 Hz): the derivative
+    of that map's NNM frequency in ``M22``, through the graph's implicit condensation step, against
+    central differences of re-continuations with the same integrator (a coarse one: the check is
+    of the derivative of one map, not of its accuracy)."""
+    energy, start = 0.3, 0.28
+    integrator = ModalSplittingIntegrator(steps_per_period=32, order=4, cutoff_hz=0.2)
+    model = load_model(example_path("twodof")).requires_grad_()
+    point = nnm_at_energy(model, mode=1, energy=energy, integrator=integrator, energy_start=start)
+    (d_mass,) = torch.autograd.grad(point.freq_hz, [model.mass])
+    assert float(d_mass[1, 1]) == pytest.approx(_richardson(energy, "mass2", 0.01, integrator, start), rel=1e-6)
 
 
 def test_a_loss_backpropagates_into_the_parameters_grad():

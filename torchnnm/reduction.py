@@ -72,6 +72,22 @@ class CraigBamptonResult:
     def n_reduced_dofs(self) -> int:
         return self.stiffness.shape[0]
 
+    def basis_rows(self, full_dofs: np.ndarray | list[int]) -> np.ndarray:
+        """Rows of ``T`` (``x = T q``) for the full-model DOFs ``full_dofs``: ``(len(full_dofs), n_r)``."""
+        full_dofs = np.asarray(full_dofs, dtype=np.int64)
+        n_b = len(self.boundary_dofs)
+        rows = np.zeros((len(full_dofs), self.n_reduced_dofs))
+        boundary_position = {int(dof): k for k, dof in enumerate(self.boundary_dofs)}
+        interior_position = np.full(self.n_full_dofs, -1, dtype=np.int64)
+        interior_position[self.interior_dofs] = np.arange(len(self.interior_dofs))
+        for row, dof in enumerate(full_dofs):
+            if int(dof) in boundary_position:
+                rows[row, boundary_position[int(dof)]] = 1.0
+            else:
+                k = interior_position[dof]
+                rows[row, :n_b], rows[row, n_b:] = self.static_modes[k], self.fixed_interface_modes[k]
+        return rows
+
     def expand(self, reduced: np.ndarray) -> np.ndarray:
         """Full-model vectors ``T @ reduced``: ``(n_r, k)`` or ``(n_r,)`` -> ``(N, k)`` or ``(N,)``."""
         reduced = np.asarray(reduced, dtype=np.float64)

@@ -175,8 +175,10 @@ class _Linearisation:
     ``J = [[Phi - I, dz(T)/dT], [dh/dz0, 0], [dE/dz0, 0]]`` with the monodromy ``Phi`` of the
     converged point and the integrator's own ``dz(T)/dT`` (``g(z0)`` without an integrator). ``dR/dp`` comes, for scalar parameters of connection elements and an integrator that
     offers it (``parameter_tangents``), from forward-mode tangents of its own discrete map (about
-    one tangent pass of a row per parameter); otherwise from one reverse pass through a
-    differentiable Dormand-Prince 8 orbit at the integrator's step count or a converged one.
+    one tangent pass of a row per parameter); otherwise from one reverse pass through the
+    integrator's own map as a graph where it offers one (``end_with_graph``: the modal splitting),
+    else through a differentiable Dormand-Prince 8 orbit at the integrator's step count or a
+    converged one.
     """
 
     def __init__(self, model: StructuralModel, phase: AbstractPhaseCondition, z0: torch.Tensor, period: float,
@@ -238,15 +240,24 @@ class _Linearisation:
         q, r = torch.linalg.qr(self.jacobian)
         lam = q @ torch.linalg.solve_triangular(r.T, y_bar.unsqueeze(-1), upper=False).squeeze(-1)
         size = self.z0.shape[0]
-        steps = self.steps or converged_steps(self.model, self.z0, self.period)
         with torch.enable_grad():
-            cholesky = torch.linalg.cholesky(self.model.mass)
-            end = _dopri8_map(_field(self.model, cholesky), self.z0, torch.tensor(self.period, dtype=self.z0.dtype),
-                              steps)
+            end = self._end_with_graph()
             energy = self.model.energy(self.z0)
             grads = torch.autograd.grad([end, energy], leaves, grad_outputs=[lam[:size], lam[size + 1]],
                                         allow_unused=True)
         return [torch.zeros_like(p) if g is None else -g for p, g in zip(leaves, grads)]
+
+
+    def _end_with_graph(self) -> torch.Tensor:
+        """``z(T)`` differentiable in the parameters: the integrator's own map where it offers one
+        (modal splitting), else Dormand-Prince 8 at the monodromy's step count or a converged one."""
+        offered = getattr(self.integrator, "end_with_graph", None)
+        if offered is not None:
+            return offered(self.model, self.z0, self.period, solver_model=self.solver_model)
+        steps = self.steps or converged_steps(self.model, self.z0, self.period)
+        cholesky = torch.linalg.cholesky(self.model.mass)
+        return _dopri8_map(_field(self.model, cholesky), self.z0, torch.tensor(self.period, dtype=self.z0.dtype),
+                           steps)
 
 
 class _ImplicitPoint(torch.autograd.Function):

@@ -36,6 +36,20 @@ def reduced_labels(fe_model: AircraftFeModel, reduction: CraigBamptonResult) -> 
     return physical + [f"cb{k + 1}:q" for k in range(n_modes)]
 
 
+def fuel_mass_patterns(fe_model: AircraftFeModel, reduction: CraigBamptonResult) -> dict[str, np.ndarray]:
+    """``dM_reduced / dm_fuel`` ``(n_r, n_r)`` [kg/kg] of each tip tank (``"right"``, ``"left"``):
+    the fuel is lumped in equal shares on the tank's nodes, translations only, so one kilogram more
+    fuel adds ``T_t' T_t / N_t`` to the reduced mass (``T_t``: the basis rows of the tank's ``N_t``
+    nodes' translations)."""
+    tank_nodes = np.asarray(fe_model.groups["tanks"])
+    patterns = {}
+    for side, sign in (("right", 1.0), ("left", -1.0)):
+        nodes = tank_nodes[np.sign(fe_model.coords[tank_nodes, 1]) == sign]
+        rows = reduction.basis_rows([6 * node + c for node in nodes for c in range(3)])
+        patterns[side] = rows.T @ rows / len(nodes)
+    return patterns
+
+
 def write_model_files(
     out: str | Path,
     fe_model: AircraftFeModel,
@@ -46,8 +60,9 @@ def write_model_files(
     name: str = "aircraft",
     matrix_format: Literal["npz", "op4"] = "npz",
 ) -> Path:
-    """Write ``aircraft.toml``, the reduced matrices, ``reduction.json`` and ``modes.csv`` into
-    ``out``; returns the path of the model file.
+    """Write ``aircraft.toml``, the reduced matrices, ``reduction.json``, ``modes.csv`` and
+    ``fuel_mass.npz`` (:func:`fuel_mass_patterns`, arrays ``right`` and ``left``, and the fuel
+    mass of each tank, ``fuel_mass`` [kg]) into ``out``; returns the path of the model file.
 
     matrix_format : ``"npz"`` (``K.npz``, ``M.npz``) or ``"op4"`` (``KAA`` and ``MAA`` in the binary
         NASTRAN OUTPUT4 file ``<name>.op4``, written by pyyeti; the model file names them as
@@ -112,6 +127,7 @@ def write_model_files(
                          "tank_dof": f"{a.tank_node + 1}:3"} for a in fe_model.attachments],
     }
     (out / "reduction.json").write_text(json.dumps(report, indent=2) + "\n")
+    np.savez(out / "fuel_mass.npz", fuel_mass=fe_model.config.fuel_mass, **fuel_mass_patterns(fe_model, reduction))
     return path
 
 

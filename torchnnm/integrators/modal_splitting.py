@@ -406,6 +406,15 @@ class ModalSplittingIntegrator(AbstractIntegrator):
         start = torch.zeros(len(parameters), z0.shape[-1], dtype=z0.dtype)
         return self._integrate(model, z0, period, start, (1.0,), parameters).tangents
 
+    def end_with_graph(self, model: StructuralModel, z0: torch.Tensor, period: float, *,
+                       solver_model: StructuralModel | None = None) -> torch.Tensor:
+        """``z(T)`` of this map, differentiable in the model's matrices and element parameters
+        (:mod:`~torchnnm.integrators.splitting_graph`; ``solver_model``: ``model`` without graphs),
+        for reverse-mode derivatives."""
+        from .splitting_graph import splitting_end_with_graph  # it builds on this module
+
+        return splitting_end_with_graph(self, model, z0, period, solver_model=solver_model)
+
     def _integrate(self, model: StructuralModel, z0: torch.Tensor, period: float, tangents: torch.Tensor | None,
                    fractions: Sequence[float], parameters: Sequence[tuple[int, str]], steps: int | None = None
                    ) -> Propagation:
