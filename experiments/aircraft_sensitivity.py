@@ -15,12 +15,15 @@ Writes ``DIR/sensitivity.csv`` (``energy_j, freq_hz, location, parameter, value,
 relative_sensitivity, fd_dfreq_dp``; relative = ``p / f * df/dp``) and ``DIR/sensitivity.png``
 (relative sensitivities per location and energy), and ranks them.
 
-``--check`` adds central finite differences (steps 5 % and 10 % of the parameter, Richardson) of
-orbits re-converged at the same energy on the changed model (Newton to 1e-12 with the energy row,
-from the unchanged orbit): an independent route to the same derivative. The frequency moves by
-only ~1e-5 of itself for such a change, so the re-convergence must be tight (at the default 1e-9
-the differences were 1e-4 off).
+``--check`` adds central finite differences (Richardson over steps h and 2 h) of orbits
+re-converged at the same energy on the changed model (Newton to 1e-12 with the energy row, from
+the unchanged orbit): an independent route to the same derivative. For ``k3``, h = 5 % of it: the
+frequency moves by only ~1e-5 of itself for such a change, so the re-convergence must be tight
+(at the default 1e-9 the differences were 1e-4 off). For the fuel, h = 1 % of it: the frequency
+is far from linear in the mass (on the linear mode, Richardson over 5 % and 10 % steps is 7.7e-5
+off the eigenvalue derivative, over 1 % and 2 % 1.3e-7).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -45,6 +48,11 @@ from torchnnm.integrators.base import state_scale  # noqa: E402
 from torchnnm.io import load_model  # noqa: E402
 from torchnnm.newton import NewtonConfig, UnknownScaling, correct  # noqa: E402
 from torchnnm.shooting import ShootingProblem, VelocityPhase  # noqa: E402
+
+K3_STEP = 0.05
+"""Finite-difference step of a connection's ``k3``, relative to it."""
+FUEL_STEP = 0.01
+"""Finite-difference step of a tank's fuel mass, relative to it."""
 
 
 def reconverged_frequency(model_file: Path, name: str, delta, point, integrator) -> float:  # noqa: ANN001
@@ -125,18 +133,19 @@ def main() -> None:
         for name, gradient in zip(names, gradients):
             element = model.elements[int(name.split(".")[1])]
             connection = "-".join(model.dof_labels[d] for d in element.dofs)
-            studied.append((connection, name, float(model.get_parameter(name).detach()), float(gradient), name, 1.0))
+            studied.append((connection, name, float(model.get_parameter(name).detach()), float(gradient), name, 1.0,
+                            K3_STEP))
         for side, pattern in tanks.items():
             studied.append((f"{side} tank", f"fuel_mass.{side}", fuel_mass, float((gradients[-1] * pattern).sum()),
-                            "mass", pattern))
-        for location, parameter, value, derivative, target, direction in studied:
+                            "mass", pattern, FUEL_STEP))
+        for location, parameter, value, derivative, target, direction, relative_step in studied:
             row = {"energy_j": energy, "freq_hz": freq, "location": location, "parameter": parameter, "value": value,
                    "dfreq_dp": derivative, "relative_sensitivity": value / freq * derivative,
                    "fd_dfreq_dp": float("nan")}
             if args.check:
                 row["fd_dfreq_dp"] = richardson(
                     lambda h: reconverged_frequency(args.model, target, h * direction, point, integrator),  # noqa: B023
-                    0.05 * abs(value))
+                    relative_step * abs(value))
             rows.append(row)
             check = (f"; finite differences {row['fd_dfreq_dp']:.6e} (relative difference "
                      f"{abs(row['dfreq_dp'] / row['fd_dfreq_dp'] - 1):.1e})") if args.check else ""
@@ -146,10 +155,10 @@ def main() -> None:
         writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    labels = list(dict.fromkeys(f"{r['location']} {r['parameter'].rsplit('.', 1)[-1]}" for r in rows))
-
     def label(row: dict) -> str:
-        return f"{row['location']} {row['parameter'].rsplit('.', 1)[-1]}"
+        return f"{row['location']} {'fuel' if row['parameter'].startswith('fuel_mass') else 'k3'}"
+
+    labels = list(dict.fromkeys(label(r) for r in rows))
 
     ranking = sorted(labels, key=lambda c: -max(abs(r["relative_sensitivity"]) for r in rows if label(r) == c))
     print("by largest |p/f df/dp|: " + ", ".join(ranking))
