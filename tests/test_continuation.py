@@ -26,6 +26,7 @@ from torchnnm.integrators import FixedStepDopri8Integrator, TorchdiffeqIntegrato
 from torchnnm.io import load_model
 from torchnnm.model import StructuralModel
 from torchnnm.newton import NewtonConfig
+from torchnnm.nnm import compute_branch
 from torchnnm.shooting import ShootingProblem, VelocityPhase
 
 F64 = torch.float64
@@ -436,3 +437,17 @@ def test_a_branch_that_nears_a_homoclinic_orbit_stops_with_that_reason():
     omega = mpmath.sqrt(1 - a2)
     exact = omega / (4 * mpmath.ellipk(-a2 / (2 * (1 - a2))))
     assert last.freq_hz == pytest.approx(float(exact), rel=1e-8)
+
+
+@pytest.mark.slow
+def test_uniform_chain_softening_mode_1_stops_on_the_7_to_1_tongue_naming_it(tmp_path):
+    """The softening uniform chain (k3 = -0.1): mode 1 passes the 3:1 tongue of mode 3 (0.0236 Hz,
+    two energy turns) and is then held on the 7:1 tongue of mode 7 (f_7 / 7 = 0.02274 Hz), where it
+    went back and forth between 0.11 and 1.9 J until max_points. It must stop there naming the pair."""
+    mass, stiffness = chain_matrices(20)
+    path = write_model(tmp_path, model_toml(mass, stiffness, [(["4"], -0.1)], name="uniform20_softening"))
+    result = compute_branch(load_model(path), mode=1, config=ContinuationConfig(stop=StopConfig(
+        energy_max=10.0, max_points=150)))
+    assert result.stop_reason.startswith("the branch is held on the 7:1 internal-resonance tongue of mode 7"), \
+        result.stop_reason
+    assert 0.0226 < result.points[-1].freq_hz < 0.0228

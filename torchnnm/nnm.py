@@ -32,6 +32,7 @@ from .newton import NewtonConfig, UnknownScaling
 from .events import EVENT_STORE, read_event_store, read_events_csv, write_event_store, write_events_csv
 from .plotting import CloseUp, FepCurve, FepMarker, plot_fep
 from .shooting import AbstractPhaseCondition, OrthogonalPhase, ShootingProblem, VelocityPhase
+from .tongue_lock import TongueLock
 from .tongues import StoredTongue, SwitchedBranch, follow_branch_points, resonance_ratio
 
 PhaseName = Literal["velocity", "orthogonal"]
@@ -280,7 +281,12 @@ def compute_branch(
             write_events_csv([], out / "events.csv")
             write_event_store([], out)
     continuation = Continuation(problem, start.z0, start.period, config, resume=state, watch_origin=watch_origin)
+    lock = TongueLock(model, folds=config.stop.tongue_folds, band=config.stop.tongue_band)
+    if state is not None:  # a resumed branch is watched from its first stored point, as uninterrupted
+        for k in range(n_resumed):
+            lock.add(stored.z0[k], float(stored.energy[k]), float(stored.freq_hz[k]))
     points: list[BranchPoint] = []
+    locked = None
     began = time.perf_counter()
     try:
         for point in continuation:
@@ -294,13 +300,17 @@ def compute_branch(
                 writer.append(point, {**stability_columns(point), **(sensitivity(point) if sensitivity else {})})
             if on_point is not None:
                 on_point(point)
+            locked = lock.add(point.z0.numpy(), point.energy, point.freq_hz)
+            if locked is not None:
+                break
     finally:
-        stop_reason = continuation.stop_reason or "interrupted"
+        stop_reason = locked or continuation.stop_reason or "interrupted"
+        complete = locked is not None or continuation.stop_reason is not None
         if writer is not None:
-            writer.write_meta(stop_reason=stop_reason, complete=continuation.stop_reason is not None)
+            writer.write_meta(stop_reason=stop_reason, complete=complete)
             writer.close()
     tongues = []
-    if follow_tongues and continuation.stop_reason is not None:
+    if follow_tongues and complete:
         events = stored_events + [event for point in points for event in point.events]
         if tongue_ratios is not None:
             events = [e for e in events if e.mode is not None and resonance_ratio(model, e) in tongue_ratios]

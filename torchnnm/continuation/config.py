@@ -55,6 +55,11 @@ class StopConfig:
         are below it. Such an orbit lingers near a saddle; its period grows without bound as the
         family nears a homoclinic orbit, where shooting cannot follow (the steps shrink until they
         stall). ``0`` disables the check.
+    tongue_folds, tongue_band : end a branch held on an internal-resonance tongue: its energy turned
+        back ``tongue_folds`` times while its frequency stayed within ``tongue_band`` (relative), an
+        orbit there dominated by another mode at an integer multiple of the frequency
+        (:mod:`torchnnm.tongue_lock`; applied by :func:`torchnnm.nnm.compute_branch`). ``0``
+        folds disables it.
     """
 
     energy_max: float = math.inf
@@ -63,6 +68,8 @@ class StopConfig:
     freq_max_hz: float = math.inf
     max_points: int = 500
     saddle_proximity: float = 1e-3
+    tongue_folds: int = 3
+    tongue_band: float = 5e-3
 
     def __post_init__(self) -> None:
         if not 0 <= self.energy_min < self.energy_max:
@@ -77,6 +84,10 @@ class StopConfig:
             raise ValueError(f"max_points must be >= 1, got {self.max_points}")
         if not 0 <= self.saddle_proximity < 1:
             raise ValueError(f"saddle_proximity must be in [0, 1), got {self.saddle_proximity}")
+        if self.tongue_folds < 0:
+            raise ValueError(f"tongue_folds must be >= 0, got {self.tongue_folds}")
+        if not 0 < self.tongue_band < 1:
+            raise ValueError(f"tongue_band must be in (0, 1), got {self.tongue_band}")
 
 
 @dataclass(frozen=True)
