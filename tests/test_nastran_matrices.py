@@ -141,14 +141,20 @@ def extseout_file(name: str) -> Path:
     return path
 
 
+def op4_model(tmp_path: Path, op4_file: Path, names: tuple[str, str], dofs: Path, spring: str):  # noqa: ANN201
+    """The model of OP4 matrices ``names`` (mass, stiffness) labelled by ``dofs``, with a cubic
+    spring table on the labels ``spring`` (a TOML list)."""
+    (tmp_path / "m.toml").write_text(
+        f'[model]\nmass = "{op4_file}:{names[0]}"\nstiffness = "{op4_file}:{names[1]}"\ndofs = "{dofs}"\n'
+        f'[[nonlinearity]]\ntype = "cubic_spring"\ndofs = {spring}\nk3 = -1.0\n')
+    return load_model(tmp_path / "m.toml")
+
+
 def test_uset_of_a_nas2cam_run_labels_op4_matrices_and_the_frequencies_are_nastrans(tmp_path):
     """The assembled residual's ``KAA`` / ``MAA`` (OP4) with the a-set of the run's USET table
     (OP2). Reference: the eigenvalues NASTRAN itself computed from these matrices (``LAMBDA``)."""
     op4_file, op2_file = extseout_file("nas2cam.op4"), extseout_file("nas2cam.op2")
-    (tmp_path / "m.toml").write_text(
-        f'[model]\nmass = "{op4_file}:MAA"\nstiffness = "{op4_file}:KAA"\ndofs = "{op2_file}"\n'
-        '[[nonlinearity]]\ntype = "cubic_spring"\ndofs = ["3:1", "11:1"]\nk3 = -1.0\n')
-    model = load_model(tmp_path / "m.toml")
+    model = op4_model(tmp_path, op4_file, ("MAA", "KAA"), op2_file, '["3:1", "11:1"]')
     labels = model.dof_labels
     assert len(labels) == 54
     assert labels[:2] == ("q:1995001", "q:1995002") and labels[22:24] == ("3:1", "3:2")
@@ -170,10 +176,7 @@ def test_asm_file_of_an_external_superelement_labels_its_op4_matrices(tmp_path):
     that NASTRAN printed for the component (``outboard.out``, read by pyyeti's f06 reader); in a
     Craig-Bampton matrix they are the stiffness on the modal DOFs."""
     op4_file, asm_file = extseout_file("outboard.op4"), extseout_file("outboard.asm")
-    (tmp_path / "m.toml").write_text(
-        f'[model]\nmass = "{op4_file}:MXX"\nstiffness = "{op4_file}:KXX"\ndofs = "{asm_file}"\n'
-        '[[nonlinearity]]\ntype = "cubic_spring"\ndofs = ["q:1995001"]\nk3 = 1.0\n')
-    model = load_model(tmp_path / "m.toml")
+    model = op4_model(tmp_path, op4_file, ("MXX", "KXX"), asm_file, '["q:1995001"]')
     labels = model.dof_labels
     assert labels[:7] == ("3:1", "3:2", "3:3", "3:4", "3:5", "3:6", "11:1") and labels[23] == "27:6"
     assert labels[24:] == tuple(f"q:{1995001 + i}" for i in range(22))
