@@ -188,3 +188,13 @@ def test_diagnose_meets_the_goals_on_the_testbed(testbed: dict[str, Path], tmp_p
         if key in report["effect"]["parameters"]:
             estimate, sigma = report["effect"]["parameters"][key], report["effect"]["uncertainty"][key]
             assert abs(estimate - value) <= 2.0 * sigma + 0.05 * abs(value)
+    # The second-harmonic test is made, or the report says why not.
+    from torchnnm.diagnose.even_term import EvenTermSkipped
+
+    expected = {"none": EvenTermSkipped.NO_CONNECTION_EFFECT, "none_linear_errors": EvenTermSkipped.NO_CONNECTION_EFFECT,
+                "stepped_cubic": EvenTermSkipped.NO_TIME_HISTORY}.get(name)
+    if expected is not None:
+        assert report["even_term_test"] == expected.as_dict()
+    elif name in ("cubic", "quadratic"):
+        assert report["even_term_test"]["status"] == "made"
+        assert report["even_term_test"]["significant"] == (name == "quadratic")

@@ -32,6 +32,7 @@ Measured figures are in ``notes/issue-14.md`` (session 12).
 from __future__ import annotations
 
 import dataclasses
+import enum
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -63,6 +64,21 @@ BAND_MARGIN = 1.02
 MIN_WIDTH = 1.2
 """A harmonic band narrower than this ratio of its edges (Nyquist close to the band) is not tested."""
 NYQUIST_SHARE = 0.9
+
+
+class EvenTermSkipped(enum.Enum):
+    """Why the second-harmonic test was not made; the value is the report's sentence."""
+
+    NO_CONNECTION_EFFECT = "no connection effect was named: the test looks for an even term at its location"
+    NO_TIME_HISTORY = ("no time-history estimation run: the second harmonic and the static offset are measured on "
+                       "time histories (first-harmonic FRFs carry neither)")
+    NO_HARMONIC_LINES = "no frequency lines between 1.02 x the band's top and twice it lie below 0.9 x Nyquist"
+    NO_DEFORMATION = ("no estimation run on the harmonic lines, or no measured deformation at the location (a DOF "
+                      "without a sensor)")
+    NOT_CONVERGED = "a simulation or a fit of the test did not converge"
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"status": "skipped", "reason": self.value}
 
 
 def harmonic_band(band: tuple[float, float], sample_rate: float) -> tuple[float, float] | None:
@@ -166,7 +182,7 @@ def check_even_term(
     *,
     max_iterations: int,
     final_iterations: int,
-) -> EvenTermCheck | None:
+) -> EvenTermCheck | EvenTermSkipped:
     """The second-harmonic test at ``location`` for the ``named`` effect's elements (module docstring).
 
     main_runs : the time-history estimation runs on the analysis band (their states give the
@@ -175,18 +191,19 @@ def check_even_term(
         (the fits' residual), with its ``main_segments`` and ``main_pairs`` (run, channel) pairs
     max_iterations : Levenberg-Marquardt iterations of the test's fits; ``final_iterations`` those of
         the even fit's refinement when the test is significant (the check's ``fit`` is then that one)
-    Returns ``None`` where the test cannot be made: no time-history estimation run, no harmonic lines
-    below Nyquist, no measured deformation scale, or simulations that do not converge.
+    Returns why, where the test cannot be made (:class:`EvenTermSkipped`).
     """
     rates = [run.data.sample_rate for run in campaign.runs if isinstance(run.data, TimeHistory)]
-    band = harmonic_band(config.band, min(rates)) if rates else None
+    if not rates:
+        return EvenTermSkipped.NO_TIME_HISTORY
+    band = harmonic_band(config.band, min(rates))
     if band is None:
-        return None
+        return EvenTermSkipped.NO_HARMONIC_LINES
     harmonic_config = SimulationConfig(band, config.substeps, config.transient, config.initial_state)
     runs = [r for r in prepare_runs(model, campaign, band)[0] if r.use == "estimation"]
     scale = _deformation_scale(model, main_runs, location)
     if not runs or not scale:
-        return None
+        return EvenTermSkipped.NO_DEFORMATION
     simulator = Simulator(model, runs, harmonic_config, fallback=False)
     harmonic_segments = residual_segments(runs, harmonic_config, int(main_segments.max()) + 1)
     segments = np.concatenate([main_segments, harmonic_segments])
@@ -228,9 +245,9 @@ def check_even_term(
         columns = [(polynomial(probes * (np.arange(2) == k)) - rest) / probes[k] for k in range(2)]
         even, cubic = fit_from_rest([0, 1], rest, columns), fit_from_rest([1], rest, columns)
     except (NotConverged, ElementSpecError):
-        return None
+        return EvenTermSkipped.NOT_CONVERGED
     if even is None or cubic is None:
-        return None
+        return EvenTermSkipped.NOT_CONVERGED
 
     def lines(residual: np.ndarray) -> np.ndarray:
         """The harmonic lines' rows at their own normalisation (the gap there)."""

@@ -165,7 +165,9 @@ def write_report(
         lines += ["", "Tied (cannot be told apart within the noise): " + ", ".join(
             f"{c['type']} at {_where(c) or c.get('mode')} (p {c['probability']:.2f})" for c in report["ties"]) + "."]
     even = report.get("even_term_test")
-    if even is not None:
+    if even is not None and even.get("status") == "skipped":
+        lines += ["", f"Second-harmonic test not made: {even['reason']}."]
+    elif even is not None:
         lines += ["", f"Second-harmonic test on the unexcited lines {even['band_hz'][0]:.3g}-{even['band_hz'][1]:.3g} Hz "
                       f"(gap there: named effect {even['harmonic_gap_named']:.3f}, cubic "
                       f"{even['harmonic_gap_cubic']:.3f}, k2 d^2 + k3 d^3 {even['harmonic_gap_with_even_term']:.3f}): "

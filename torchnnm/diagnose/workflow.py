@@ -349,6 +349,7 @@ def diagnose(
     ties: list[FittedCandidate] = []
     final = None
     even: even_term.EvenTermCheck | None = None
+    even_skipped = even_term.EvenTermSkipped.NO_CONNECTION_EFFECT
     calibration_note = ""
     if at_noise:
         decision = (f"the nominal model reproduces every run to within {NONE_FACTOR:g} x its noise floor: "
@@ -422,12 +423,19 @@ def diagnose(
             added = factory([torch.tensor(float(v), dtype=torch.float64) for v in final.values])
             effect, tables, stiffness_changes, damping_changes = _effect_entry(working, choice, final.values, final.sigma)
             even_note = ""
+            if choice.hypothesis.location is not None and not estimation:
+                even_skipped = even_term.EvenTermSkipped.NO_TIME_HISTORY
             if choice.hypothesis.location is not None and estimation:
                 location = choice.hypothesis.location
-                even = even_term.check_even_term(working, campaign, location, added, estimation, residual_of,
-                                                 residual_of.segments, residual_of.n_pairs, sim_config,
-                                                 max_iterations=config.shortlist_iterations,
-                                                 final_iterations=config.max_iterations)
+                tested = even_term.check_even_term(working, campaign, location, added, estimation, residual_of,
+                                                   residual_of.segments, residual_of.n_pairs, sim_config,
+                                                   max_iterations=config.shortlist_iterations,
+                                                   final_iterations=config.max_iterations)
+                if isinstance(tested, even_term.EvenTermSkipped):
+                    even_skipped = tested
+                    say("name", f"second-harmonic test skipped: {tested.value}")
+                else:
+                    even = tested
                 if even is not None:
                     say("name", f"second-harmonic test on {even.band_hz[0]:.3g}-{even.band_hz[1]:.3g} Hz: "
                                 f"k2 d^2 + k3 d^3 is {even.t:.1f} standard errors better there than a symmetric law, "
@@ -521,7 +529,7 @@ def diagnose(
                                                    + ("; the calibrated model is the update" if working is not model
                                                       else ""))},
         "decision": decision,
-        "even_term_test": None if even is None else even.as_dict(),
+        "even_term_test": even_skipped.as_dict() if even is None else {"status": "made", **even.as_dict()},
         "split": split,
         "skipped_runs": skipped,
         "analysis_band_hz": list(sim_config.band),
