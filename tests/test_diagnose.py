@@ -284,3 +284,24 @@ def test_calibrated_model_scales_connection_stiffness_and_mode_damping_exactly()
     assert np.allclose(calibrated.stiffness.detach().numpy(), expected, rtol=0, atol=1e-9)
     damped = calibrated_model(model, [], [], [0, 2], [1.5, 0.8])
     assert modal_damping_ratios(damped) / modal_damping_ratios(model) == pytest.approx([1.5, 1.0, 0.8], rel=1e-10)
+
+
+def test_level_dependence_is_judged_between_runs_of_one_kind():
+    """chain-linear_damping_error-4 of the test bed (a mode's damping 41 % too low in the model, three
+    swept-sine levels and two stepped-sine FRF levels): calibrated on the lowest sweep, every sweep
+    is at 0.0050-0.0054 and every FRF at 0.0101-0.0102 (another measure, with another floor). That is
+    level-independent; comparing the FRFs with the sweep made it look level-dependent. A gap that
+    grows with the level within one kind is level-dependent."""
+    from torchnnm.diagnose.calibrate import _level_dependent
+
+    levels = [(0.5, "time", 0), (2.5, "time", 1), (10.0, "time", 2), (0.763, "frf", 0), (3.82, "frf", 1)]
+    nominal = [0.2859, 0.2861, 0.2859, 0.2816, 0.2816]
+    floors = [0.0037, 0.0037, 0.0037, None, None]
+    linear = [0.0050, 0.0052, 0.0054, 0.0102, 0.0101]
+    assert not _level_dependent(levels, linear, nominal, floors, none_factor=2.0)
+    growing_frf = [0.0050, 0.0052, 0.0054, 0.0102, 0.0250]
+    assert _level_dependent(levels, growing_frf, nominal, floors, none_factor=2.0)
+    growing_time = [0.0050, 0.0052, 0.0160, 0.0102, 0.0101]
+    assert _level_dependent(levels, growing_time, nominal, floors, none_factor=2.0)
+    spread_nominal = [0.2859, 0.2861, 0.3300, 0.2816, 0.2816]  # the nominal gap grows by 15 % with level
+    assert _level_dependent(levels, linear, spread_nominal, floors, none_factor=2.0)

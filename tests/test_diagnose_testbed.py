@@ -74,7 +74,11 @@ def testbed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     none_errors = _short("chain", "none", 1, **with_errors)
     jenkins = _short("chain", "friction", 1, **with_errors)
     assert none_errors.linear_errors == jenkins.linear_errors == 0.02
-    return {"cubic": he.generate(cubic, out), "none": he.generate(none, out), "quadratic": he.generate(quadratic, out),
+    # Seed 4's pattern: three sweeps and two stepped-sine FRF levels, 2 % errors; one mode's damping
+    # is 41 % higher than the model's (level-independent, named from the calibration).
+    mixed_damping = _short("chain", "linear_damping_error", 4)
+    assert mixed_damping.kind == "mixed"
+    return {"mixed_linear_damping": he.generate(mixed_damping, out), "cubic": he.generate(cubic, out), "none": he.generate(none, out), "quadratic": he.generate(quadratic, out),
             "unmeasured_cubic": he.generate(unmeasured_cubic, out), "stepped": he.generate(stepped, out),
             "stepped_cubic": he.generate(stepped_cubic, out), "none_linear_errors": he.generate(none_errors, out),
             "jenkins_linear_errors": he.generate(jenkins, out)}
@@ -164,7 +168,8 @@ def test_campaign_reads_back_through_torchnnm(testbed: dict[str, Path]) -> None:
 
 
 @pytest.mark.parametrize("name", ["cubic", "none", "quadratic", "stepped_cubic", "none_linear_errors",
-                                  "jenkins_linear_errors", pytest.param("unmeasured_cubic", marks=pytest.mark.slow)])
+                                  "jenkins_linear_errors", "mixed_linear_damping",
+                                  pytest.param("unmeasured_cubic", marks=pytest.mark.slow)])
 def test_diagnose_meets_the_goals_on_the_testbed(testbed: dict[str, Path], tmp_path: Path, name: str) -> None:
     from torchnnm.diagnose import diagnose
 
@@ -177,6 +182,8 @@ def test_diagnose_meets_the_goals_on_the_testbed(testbed: dict[str, Path], tmp_p
             shutil.copy2(item, case / item.name)
     report = diagnose(case / "nominal.toml", case / "campaign.toml", tmp_path / "out", progress=False)
     assert report["effect"]["type"] == truth["type"]
+    if truth["type"] == "linear_damping_error":
+        assert report["effect"]["mode"] == truth["mode"]
     if truth["type"] != "none":
         assert set(report["effect"]["dofs"]) == set(truth["dofs"])
         assert report["gap_after"] < 0.5 * report["gap_before"]  # the practice README's rule
@@ -192,6 +199,7 @@ def test_diagnose_meets_the_goals_on_the_testbed(testbed: dict[str, Path], tmp_p
     from torchnnm.diagnose.even_term import EvenTermSkipped
 
     expected = {"none": EvenTermSkipped.NO_CONNECTION_EFFECT, "none_linear_errors": EvenTermSkipped.NO_CONNECTION_EFFECT,
+                "mixed_linear_damping": EvenTermSkipped.NO_CONNECTION_EFFECT,
                 "stepped_cubic": EvenTermSkipped.NO_TIME_HISTORY}.get(name)
     if expected is not None:
         assert report["even_term_test"] == expected.as_dict()

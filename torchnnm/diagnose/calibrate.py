@@ -18,7 +18,8 @@ force level; a connection or mode whose factor leaves the plausible range is lef
 
 The calibrated model then tells a linear discrepancy from a nonlinear one: a linear model error
 leaves every level with about the same relative gap, before the calibration and after it; a
-nonlinear effect does not. :data:`LEVEL_FACTOR` and :data:`LEVEL_SPREAD` are the lines between them.
+nonlinear effect does not. :data:`LEVEL_FACTOR` and :data:`LEVEL_SPREAD` are the lines between them,
+drawn between runs of one kind (time histories, stepped-sine FRFs), whose gaps are different measures.
 """
 from __future__ import annotations
 
@@ -255,6 +256,31 @@ def _fit_factors(model: StructuralModel, connections: Sequence[StiffnessTerm], m
     return None if fit.status == FitStatus.DIVERGED else fit
 
 
+def _level_dependent(levels: Sequence[tuple[float, str, int]], gaps: Sequence[float], nominal_gaps: Sequence[float],
+                     floors: Sequence[float | None], *, none_factor: float) -> bool:
+    """Whether a run's gap grows with the level against the lowest-level run of its own kind.
+
+    levels : ``(amplitude, kind, index)`` per run, time histories then FRF runs (the order of
+    ``gaps``, ``nominal_gaps`` and ``floors``). Time-history and FRF gaps are different measures
+    (a stepped-sine FRF's normalised error has another noise floor than a response history's), so a
+    run is compared with its own kind only: its calibrated gap against :data:`LEVEL_FACTOR` x the
+    lowest run's of that kind (or ``none_factor`` x its noise floor), and its nominal gap against the
+    lowest run's to within :data:`LEVEL_SPREAD`.
+    """
+    positions = {"time": 0, "frf": sum(1 for _, k, _ in levels if k == "time")}
+    lowest: dict[str, int] = {}
+    for amplitude, kind, index in sorted(levels):
+        lowest.setdefault(kind, positions[kind] + index)
+    for amplitude, kind, index in levels:
+        at, reference_at = positions[kind] + index, lowest[kind]
+        reference = max(gaps[reference_at], floors[reference_at] or 0.0)
+        if gaps[at] > max(LEVEL_FACTOR * reference, none_factor * (floors[at] or 0.0)):
+            return True
+        if abs(nominal_gaps[at] - nominal_gaps[reference_at]) > LEVEL_SPREAD * nominal_gaps[reference_at]:
+            return True
+    return False
+
+
 def calibrate_lowest_level(
     model: StructuralModel,
     runs: Sequence[MeasuredRun],
@@ -293,7 +319,8 @@ def calibrate_lowest_level(
     nominal_gap = nominal_gaps[index if kind == "time" else len(runs) + index]
     if floor is not None and nominal_gap <= none_factor * floor:
         return None
-    if nominal_gap > (1.0 + LEVEL_SPREAD) * min(nominal_gaps):
+    same_kind = nominal_gaps[:len(runs)] if kind == "time" else nominal_gaps[len(runs):]
+    if nominal_gap > (1.0 + LEVEL_SPREAD) * min(same_kind):
         return None
     connections = stiffness_terms(model, modes)
     while True:
@@ -313,9 +340,7 @@ def calibrate_lowest_level(
     gaps = _Gaps(runs, frf_runs, config).gaps(calibrated)
     calibration_gap = gaps[index if kind == "time" else len(runs) + index]
     floors = list(noise_floors) + [None] * len(frf_runs)
-    reference = max(calibration_gap, floor or 0.0)
-    level_dependent = any(g > max(LEVEL_FACTOR * reference, none_factor * (f or 0.0)) for g, f in zip(gaps, floors)) \
-        or any(abs(g - nominal_gap) > LEVEL_SPREAD * nominal_gap for g in nominal_gaps)
+    level_dependent = _level_dependent(levels, gaps, list(nominal_gaps), floors, none_factor=none_factor)
     names = [r.name for r in runs] + [r.name for r in frf_runs]
     return LinearCalibration(tuple(connections), fit.values[:k].copy(), tuple(modes), fit.values[k:].copy(),
                              fit.sigma[:k].copy(), fit.sigma[k:].copy(),

@@ -357,16 +357,18 @@ def diagnose(
     elif linear_only:
         working = calibration.model  # the update: every connection and mode as calibrated
         localised = calibration.localised_error()
+        where = None if localised is None else (
+            f"mode {localised.name + 1}" if localised.kind == LINEAR_DAMPING else localised.name)
         if localised is None or localised.sigmas < OUTLIER_SIGMAS:
             decision = ("no localised effect: the discrepancy does not depend on the level, and no factor of the "
                         "lowest level's calibration stands out from the others"
-                        + ("" if localised is None else f" (largest: {localised.name}, {localised.sigmas:.1f} robust "
+                        + ("" if localised is None else f" (largest: {where}, {localised.sigmas:.1f} robust "
                                                         f"standard deviations < {OUTLIER_SIGMAS:g})")
                         + ": the nominal model has linear errors spread over the structure; the updated model is the "
                           "calibrated one")
         else:
             effect = localised.effect(model)
-            decision = (f"accepted: {effect['type']} at {localised.name}: the discrepancy does not depend on the level, "
+            decision = (f"accepted: {effect['type']} at {where}: the discrepancy does not depend on the level, "
                         f"and this factor of the lowest level's calibration lies {localised.sigmas:.1f} robust standard "
                         f"deviations (>= {OUTLIER_SIGMAS:g}) from the others; the updated model is the calibrated one")
     elif not fitted:
