@@ -242,3 +242,28 @@ def test_forward_and_reverse_modes_agree_on_a_clearance_and_a_cubic():
     for f, r in zip(forward, reverse):
         assert float(f) == pytest.approx(float(r), rel=1e-7)
     assert abs(float(forward[0])) > 1e-3  # the contact is reached: the gap matters
+
+
+def test_splitting_graph_of_a_linear_model_is_the_exact_flow_and_its_stiffness_derivative():
+    """Without elements the splitting is the exact modal flow: ``z(T)`` and its derivative in a
+    symmetric stiffness direction against the closed-form flow of ``(K, M)`` (scipy's eigh),
+    differentiated centrally."""
+    import numpy as np
+    import scipy.linalg
+
+    mass, stiffness = np.diag([1.0, 2.0]), np.array([[3.0, -1.0], [-1.0, 2.0]])
+    x0, period = np.array([0.1, 0.2]), 3.0
+
+    def exact_end_sum(k: np.ndarray) -> float:
+        w2, shapes = scipy.linalg.eigh(k, mass)
+        omega, q0 = np.sqrt(w2), shapes.T @ mass @ x0
+        return float((shapes @ (q0 * np.cos(omega * period))).sum() - (shapes @ (q0 * omega * np.sin(omega * period))).sum())
+
+    model = StructuralModel(mass, stiffness)
+    model.stiffness.requires_grad_()
+    end = ModalSplittingIntegrator(steps_per_period=16).end_with_graph(model, torch.tensor([*x0, 0.0, 0.0]), period)
+    assert float(end.detach().sum()) == pytest.approx(exact_end_sum(stiffness), rel=1e-12)
+    (gradient,) = torch.autograd.grad(end.sum(), [model.stiffness])
+    direction, h = np.array([[0.0, 1.0], [1.0, 0.0]]), 1e-6
+    central = (exact_end_sum(stiffness + h * direction) - exact_end_sum(stiffness - h * direction)) / (2 * h)
+    assert float((gradient * torch.as_tensor(direction)).sum()) == pytest.approx(central, rel=1e-7)

@@ -46,6 +46,8 @@ def _graph_modal_data(model: StructuralModel, reference: torch.Tensor) -> tuple[
 def _element_forces(elements: Sequence[ConnectionElement], d: torch.Tensor) -> torch.Tensor:
     """``s(d)`` ``(m_e,)`` from each element's own law (differentiable in its parameters)."""
     rate = torch.zeros((), dtype=d.dtype)
+    if not elements:
+        return d.new_zeros(0)
     return torch.stack([element.law(d[i], rate) for i, element in enumerate(elements)])
 
 
