@@ -24,7 +24,7 @@ import torch
 
 from ..elements import ConnectionElement
 from ..model import StructuralModel
-from .modal_splitting import ModalSplittingIntegrator, _Kick, _modal_data, composition
+from .modal_splitting import ModalSplittingIntegrator, _Kick, _modal_data, _rotation, composition
 
 
 def _graph_modal_data(model: StructuralModel, reference: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -93,13 +93,7 @@ def splitting_end_with_graph(integrator: ModalSplittingIntegrator, model: Struct
     q, p = x0 @ to_modal, v0 @ to_modal
     if solver.condensed:
         q = q + _element_forces(elements, q @ coupling.T) @ response
-    substeps = []
-    for fraction in composition(integrator.order):
-        length = fraction * step
-        phase = omega * length
-        sin_over = torch.where(omega > 0, torch.sin(phase) / torch.where(omega > 0, omega, torch.ones_like(omega)),
-                               torch.full_like(omega, length))
-        substeps.append((0.5 * length, torch.cos(phase), sin_over, omega * torch.sin(phase)))
+    substeps = [(0.5 * fraction * step, *_rotation(omega, fraction * step)) for fraction in composition(integrator.order)]
     modal_force, force = kick(q)
     for _ in range(steps):
         for half, cos, sin_over, omega_sin in substeps:
