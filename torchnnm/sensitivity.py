@@ -21,7 +21,8 @@ from the sensitivity equations), with the integrator's own ``dz(T)/dT`` as its p
 - otherwise (matrices among the parameters), from the adjoint: for cotangents ``ybar``,
   ``lambda = J (J'J)^-1 ybar`` and ``-lambda' dR/dp`` for every parameter at once, the
   vector-Jacobian product of ``z(T; p)`` from one reverse pass through a differentiable
-  Dormand-Prince 8 orbit (at ``fixed_dopri8``'s step count, else one converged to ``MAP_RTOL``).
+  Dormand-Prince 8 orbit (at ``fixed_dopri8``'s step count, else one converged to
+  :data:`~torchnnm.differentiable_orbit.MAP_RTOL`).
 
 Second derivatives are not supported.
 """
@@ -30,23 +31,17 @@ from __future__ import annotations
 import copy
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import Protocol
 
 import torch
-from torchdiffeq._impl.dopri8 import _DOPRI8_TABLEAU
 
 from .continuation import ContinuationConfig
+from .differentiable_orbit import converged_steps, dopri8_map, parameter_field
 from .events import DetectionConfig
 from .integrators import DEFAULT_INTEGRATOR, AbstractIntegrator, make_integrator
 from .elements import ConnectionElement
-from .integrators.base import state_scale
 from .model import StructuralModel
 from .shooting import AbstractPhaseCondition, OrthogonalPhase, VelocityPhase
-
-MAP_RTOL = 1e-12
-"""The differentiable orbit's step count is doubled until ``z(T)`` changes by less than this,
-relative to the orbit's scale, between two step counts."""
-MAP_MIN_STEPS, MAP_MAX_STEPS = 32, 1 << 16
-
 
 class SensitivityError(ValueError):
     """A parameter cannot be differentiated with respect to; the message names it."""
@@ -83,7 +78,7 @@ def differentiable_parameters(model: StructuralModel) -> dict[str, torch.nn.Para
     return {name: p for name, p in model.named_parameters() if id(p) in used}
 
 
-def _select(model: StructuralModel, names: Sequence[str] | None) -> dict[str, torch.nn.Parameter]:
+def select_parameters(model: StructuralModel, names: Sequence[str] | None) -> dict[str, torch.nn.Parameter]:
     available = differentiable_parameters(model)
     if names is None:
         return {name: p for name, p in available.items() if p.requires_grad}
@@ -103,52 +98,6 @@ def _select(model: StructuralModel, names: Sequence[str] | None) -> dict[str, to
     return chosen
 
 
-def _field(model: StructuralModel, cholesky: torch.Tensor):  # noqa: ANN202 - a closure over the model
-    """``g(z) = [v; -M^-1 (K x + f_nl(x))]`` built from the parameters themselves (differentiable in them)."""
-    n = model.n_dofs
-
-    def rate(z: torch.Tensor) -> torch.Tensor:
-        x, v = z[:n], z[n:]
-        force = model.stiffness @ x
-        for element in model.elements:
-            force = force + element.force(x, v)
-        return torch.cat([v, -torch.cholesky_solve(force.unsqueeze(-1), cholesky).squeeze(-1)])
-
-    return rate
-
-
-_STAGES = len(_DOPRI8_TABLEAU.c_sol) - 1  # the 14th stage is the next step's first (FSAL)
-_BETA = [b.to(torch.float64) for b in _DOPRI8_TABLEAU.beta[: _STAGES - 1]]
-_WEIGHTS = _DOPRI8_TABLEAU.c_sol[:_STAGES].to(torch.float64)
-
-
-def _dopri8_map(rate, z0: torch.Tensor, period: torch.Tensor, steps: int) -> torch.Tensor:  # noqa: ANN001
-    """``z(T)`` by Dormand-Prince 8 at ``steps`` equal steps, differentiable in everything it reads."""
-    h = period / steps
-    z = z0
-    for _ in range(steps):
-        k = [rate(z)]
-        for beta in _BETA:
-            k.append(rate(z + h * (beta @ torch.stack(k))))
-        z = z + h * (_WEIGHTS @ torch.stack(k))
-    return z
-
-
-def converged_steps(model: StructuralModel, z0: torch.Tensor, period: float, *, rtol: float = MAP_RTOL) -> int:
-    """Smallest doubling of ``MAP_MIN_STEPS`` at which the fixed-step orbit has converged to ``rtol``."""
-    scale = state_scale(model, z0, period)
-    with torch.no_grad():
-        cholesky = torch.linalg.cholesky(model.mass)
-        rate = _field(model, cholesky)
-        steps, previous = MAP_MIN_STEPS, None
-        while steps <= MAP_MAX_STEPS:
-            end = _dopri8_map(rate, z0, torch.tensor(period, dtype=z0.dtype), steps)
-            if previous is not None and float(((end - previous) / scale).abs().max()) <= rtol:
-                return steps
-            previous, steps = end, 2 * steps
-    raise SensitivityError(f"the orbit did not converge to rtol={rtol:g} within {MAP_MAX_STEPS} fixed steps")
-
-
 def _map_steps(integrator: AbstractIntegrator | None) -> int | None:
     """The step count of the integrator's last monodromy when its map is fixed-step Dormand-Prince 8
     (:class:`~torchnnm.integrators.fixed_dopri8.FixedStepDopri8Integrator`): the differentiable
@@ -156,7 +105,7 @@ def _map_steps(integrator: AbstractIntegrator | None) -> int | None:
     return getattr(integrator, "tangent_steps", None) if getattr(integrator, "name", "") == "fixed_dopri8" else None
 
 
-def _element_attributes(model: StructuralModel, parameters: Sequence[torch.Tensor]) -> list[tuple[int, str]] | None:
+def element_attributes(model: StructuralModel, parameters: Sequence[torch.Tensor]) -> list[tuple[int, str]] | None:
     """``(element index, attribute)`` of each parameter when all are scalar (0-d) parameters of
     connection elements of ``model``, else ``None``."""
     located = []
@@ -169,24 +118,49 @@ def _element_attributes(model: StructuralModel, parameters: Sequence[torch.Tenso
     return located
 
 
-class _Linearisation:
+class Constraint(Protocol):
+    """The point's last row ``c(z0, T; p) = c*``: the energy (:class:`EnergyConstraint`) or, for
+    example, an amplitude (:class:`~torchnnm.fixed_amplitude.FirstHarmonicAmplitude`)."""
+
+    def gradients(self, model: StructuralModel, z0: torch.Tensor, period: float,
+                  parameters: Sequence[torch.Tensor]) -> tuple[float, torch.Tensor, list[torch.Tensor]]:
+        """``c``, ``dc/d(z0, T)`` ``(2n + 1,)`` and ``dc/dp`` for each of ``parameters`` (their shapes)."""
+
+
+class EnergyConstraint:
+    """The total energy [J] of ``z0``: derivatives at fixed energy."""
+
+    def gradients(self, model: StructuralModel, z0: torch.Tensor, period: float,
+                  parameters: Sequence[torch.Tensor]) -> tuple[float, torch.Tensor, list[torch.Tensor]]:
+        with torch.enable_grad():
+            state = z0.detach().clone().requires_grad_(True)
+            energy = model.energy(state)
+            rates = torch.autograd.grad(energy, [state, *parameters], allow_unused=True)
+        rate_y = torch.cat([rates[0], torch.zeros(1, dtype=z0.dtype)])
+        return float(energy.detach()), rate_y, [torch.zeros_like(p) if g is None else g
+                                                for p, g in zip(parameters, rates[1:])]
+
+
+class PointLinearisation:
     """What the backward pass needs at a converged point: ``J``, the model and the orbit.
 
-    ``J = [[Phi - I, dz(T)/dT], [dh/dz0, 0], [dE/dz0, 0]]`` with the monodromy ``Phi`` of the
-    converged point and the integrator's own ``dz(T)/dT`` (``g(z0)`` without an integrator). ``dR/dp`` comes, for scalar parameters of connection elements and an integrator that
-    offers it (``parameter_tangents``), from forward-mode tangents of its own discrete map (about
-    one tangent pass of a row per parameter); otherwise from one reverse pass through the
-    integrator's own map as a graph where it offers one (``end_with_graph``: the modal splitting),
-    else through a differentiable Dormand-Prince 8 orbit at the integrator's step count or a
-    converged one.
+    ``J = [[Phi - I, dz(T)/dT], [dh/dz0, 0], [dc/dz0, dc/dT]]`` with the monodromy ``Phi`` of the
+    converged point, the integrator's own ``dz(T)/dT`` (``g(z0)`` without an integrator) and the
+    constraint's gradient (the energy's by default). ``dR/dp`` comes, for scalar parameters of
+    connection elements and an integrator that offers it (``parameter_tangents``), from
+    forward-mode tangents of its own discrete map (about one tangent pass of a row per parameter);
+    otherwise from one reverse pass through the integrator's own map as a graph where it offers one
+    (``end_with_graph``: the modal splitting), else through a differentiable Dormand-Prince 8 orbit
+    at the integrator's step count or a converged one.
     """
 
     def __init__(self, model: StructuralModel, phase: AbstractPhaseCondition, z0: torch.Tensor, period: float,
                  monodromy: torch.Tensor, parameters: dict[str, torch.nn.Parameter],
-                 integrator: AbstractIntegrator | None = None) -> None:
+                 integrator: AbstractIntegrator | None = None, constraint: Constraint | None = None) -> None:
         self.model, self.z0, self.period, self.parameters = model, z0, period, parameters
         self.integrator = integrator
-        self.solver_model = _frozen(model)  # the integrator's calls need no graph (and may swap parameters)
+        self.solver_model = frozen_conservative(model)  # the integrator's calls need no graph (and may swap parameters)
+        constraint = constraint if constraint is not None else EnergyConstraint()
         size = z0.shape[0]
         with torch.no_grad():
             if integrator is not None:  # dz(T)/dT of the integrator's own map (a splitting's differs from g);
@@ -194,12 +168,12 @@ class _Linearisation:
                 velocity = copy.deepcopy(integrator).period_derivative(self.solver_model, z0, period)
             else:
                 velocity = model.vector_field(z0)
-        _, energy_gradient = model.energy_gradient(z0)
+        _, constraint_rate, self.constraint_rates = constraint.gradients(model, z0, period, list(parameters.values()))
         jacobian = torch.zeros(size + 2, size + 1, dtype=z0.dtype)
         jacobian[:size, :size] = monodromy - torch.eye(size, dtype=z0.dtype)
         jacobian[:size, size] = velocity
         jacobian[size, :size] = phase.gradient(z0)
-        jacobian[size + 1, :size] = energy_gradient
+        jacobian[size + 1] = constraint_rate
         self.jacobian = jacobian
         self.steps = _map_steps(integrator)  # the monodromy's discrete map, before the integrator moves on
         self._derivatives: tuple[torch.Tensor | None] | None = None
@@ -213,20 +187,17 @@ class _Linearisation:
 
     def _forward_solve(self) -> torch.Tensor | None:
         leaves = list(self.parameters.values())
-        located = _element_attributes(self.model, leaves)
+        located = element_attributes(self.model, leaves)
         offered = getattr(self.integrator, "parameter_tangents", None)
         if located is None or offered is None:
             return None
         end_tangents = offered(self.solver_model, self.z0, self.period, located, self.steps)
         if end_tangents is None:
             return None
-        with torch.enable_grad():
-            energy = self.model.energy(self.z0)
-            energy_rates = torch.autograd.grad(energy, leaves, allow_unused=True)
         size = self.z0.shape[0]
         rhs = torch.zeros(size + 2, len(leaves), dtype=self.z0.dtype)
         rhs[:size] = end_tangents.T
-        rhs[size + 1] = torch.stack([torch.zeros(()) if g is None else g.reshape(()) for g in energy_rates])
+        rhs[size + 1] = torch.stack([c.reshape(()) for c in self.constraint_rates])
         return -torch.linalg.lstsq(self.jacobian, rhs).solution
 
     def vjp(self, z0_bar: torch.Tensor, period_bar: torch.Tensor) -> list[torch.Tensor]:
@@ -241,12 +212,9 @@ class _Linearisation:
         lam = q @ torch.linalg.solve_triangular(r.T, y_bar.unsqueeze(-1), upper=False).squeeze(-1)
         size = self.z0.shape[0]
         with torch.enable_grad():
-            end = self._end_with_graph()
-            energy = self.model.energy(self.z0)
-            grads = torch.autograd.grad([end, energy], leaves, grad_outputs=[lam[:size], lam[size + 1]],
-                                        allow_unused=True)
-        return [torch.zeros_like(p) if g is None else -g for p, g in zip(leaves, grads)]
-
+            grads = torch.autograd.grad(self._end_with_graph(), leaves, grad_outputs=lam[:size], allow_unused=True)
+        return [-(torch.zeros_like(p) if g is None else g) - lam[size + 1] * c
+                for p, g, c in zip(leaves, grads, self.constraint_rates)]
 
     def _end_with_graph(self) -> torch.Tensor:
         """``z(T)`` differentiable in the parameters: the integrator's own map where it offers one
@@ -255,16 +223,14 @@ class _Linearisation:
         if offered is not None:
             return offered(self.model, self.z0, self.period, solver_model=self.solver_model)
         steps = self.steps or converged_steps(self.model, self.z0, self.period)
-        cholesky = torch.linalg.cholesky(self.model.mass)
-        return _dopri8_map(_field(self.model, cholesky), self.z0, torch.tensor(self.period, dtype=self.z0.dtype),
-                           steps)
+        return dopri8_map(parameter_field(self.model), self.z0, torch.tensor(self.period, dtype=self.z0.dtype), steps)
 
 
-class _ImplicitPoint(torch.autograd.Function):
+class ImplicitPoint(torch.autograd.Function):
     """``(z0, T)`` of a converged point as a function of the parameters (forward: the solved values)."""
 
     @staticmethod
-    def forward(ctx, linearisation: _Linearisation, *parameters: torch.Tensor):  # noqa: ANN001, ANN205
+    def forward(ctx, linearisation: PointLinearisation, *parameters: torch.Tensor):  # noqa: ANN001, ANN205
         ctx.linearisation = linearisation
         return linearisation.z0.clone(), torch.tensor(linearisation.period, dtype=linearisation.z0.dtype)
 
@@ -273,7 +239,7 @@ class _ImplicitPoint(torch.autograd.Function):
         return (None, *ctx.linearisation.vjp(z0_bar, period_bar))
 
 
-def _frozen(model: StructuralModel) -> StructuralModel:
+def frozen_conservative(model: StructuralModel) -> StructuralModel:
     """The conservative part of ``model`` on copies of its parameters that need no gradient (for the solver)."""
     return copy.deepcopy(model.conservative_part()).requires_grad_(False)
 
@@ -308,7 +274,7 @@ class BranchSensitivity:
                  ) -> None:
         self.names = resolve_parameter_names(model, names)
         self.integrator = integrator
-        self.model = _frozen(model)
+        self.model = frozen_conservative(model)
         available = differentiable_parameters(self.model)
         self.parameters = {}
         for name in self.names:
@@ -325,7 +291,7 @@ class BranchSensitivity:
         z0 = point.z0.detach()
         # dT/dp does not depend on the phase condition: the section through z0 orthogonal to the flow serves every point.
         phase = OrthogonalPhase.at(z0, self.model)
-        linearisation = _Linearisation(self.model, phase, z0, float(point.period), point.monodromy, self.parameters,
+        linearisation = PointLinearisation(self.model, phase, z0, float(point.period), point.monodromy, self.parameters,
                                        self.integrator)
         dfreq_dperiod = -point.harmonic / float(point.period) ** 2
         grads = linearisation.vjp(torch.zeros_like(z0), torch.tensor(dfreq_dperiod, dtype=z0.dtype))
@@ -356,8 +322,8 @@ def nnm_at_energy(
 
     if not energy > 0:
         raise ValueError(f"energy must be > 0 [J], got {energy}")
-    chosen = _select(model, parameters)
-    solver_model = _frozen(model)
+    chosen = select_parameters(model, parameters)
+    solver_model = frozen_conservative(model)
     integrator = integrator if integrator is not None else make_integrator(DEFAULT_INTEGRATOR)
     config = config or ContinuationConfig()
     config = replace(config, stop=replace(config.stop, energy_max=float(energy)),
@@ -373,9 +339,9 @@ def nnm_at_energy(
     if not chosen or not torch.is_grad_enabled():
         z0_out, period_out = z0, torch.tensor(period, dtype=z0.dtype)
     else:
-        linearisation = _Linearisation(model.conservative_part(), phase, z0, period, last.monodromy, chosen,
+        linearisation = PointLinearisation(model.conservative_part(), phase, z0, period, last.monodromy, chosen,
                                        integrator)
-        z0_out, period_out = _ImplicitPoint.apply(linearisation, *chosen.values())
+        z0_out, period_out = ImplicitPoint.apply(linearisation, *chosen.values())
     return NNMPoint(z0=z0_out, period=period_out, freq_hz=last.harmonic / period_out, energy=float(last.energy),
                     mode=mode,
                     phase_dof=phase.dof, parameter_names=tuple(chosen))

@@ -27,13 +27,14 @@ import numpy as np
 import torch
 
 from ..continuation import Continuation, ContinuationConfig, StepSizeConfig, StopConfig, linear_mode_start
-from ..elements import ConnectionElement
+from ..elements import AbstractElement, ConnectionElement
 from ..events import DetectionConfig
 from ..flow import Flow
 from ..integrators import AbstractIntegrator, ModalSplittingIntegrator, TorchdiffeqIntegrator
 from ..model import StructuralModel
 from ..motion import sample_orbit
 from ..shooting import ShootingProblem, VelocityPhase
+from .backbone_fit import BackboneFitConfig, MeasuredPoint, fit_backbone
 from .candidates import LINEAR_DAMPING, LINEAR_STIFFNESS, NONE, Location
 from .find import affected_band
 from .measurements import MeasuredRun, displacement
@@ -85,6 +86,7 @@ class BackboneCurve:
         energy [J] per point
     kind : ``"continued"`` (NNM branch) or ``"linear"`` (the conservative part is linear: flat)
     stop_reason : why the continuation stopped; n_rhs_evals : vector-field evaluations; seconds
+    orbits : ``(z0, T)`` per point (a continued curve);  phase_dof : their phase-condition DOF
     """
 
     freq_hz: np.ndarray
@@ -94,6 +96,8 @@ class BackboneCurve:
     stop_reason: str
     n_rhs_evals: int
     seconds: float
+    orbits: tuple[tuple[torch.Tensor, float], ...] = ()
+    phase_dof: int | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return {"kind": self.kind, "freq_hz": self.freq_hz.tolist(), "amplitude_m": self.amplitude.tolist(),
@@ -155,9 +159,10 @@ def backbone_curve(
                       freq_max_hz=f0 * config.freq_ratio, max_points=config.max_points)
     continuation = Continuation(problem, start.z0, start.period, ContinuationConfig(
         step=StepSizeConfig(ds=0.1, ds_max=0.5), stop=stop, detection=DetectionConfig(enabled=False)))
-    freq, amplitude, energies, evaluations = [], [], [], 0
+    freq, amplitude, energies, orbits, evaluations = [], [], [], [], 0
     stop_reason = None
     for point in continuation:
+        orbits.append((point.z0.detach().clone(), float(point.period) / point.harmonic))  # the minimal period
         freq.append(point.freq_hz)
         energies.append(point.energy)
         amplitude.append(first_harmonic(flow, point.z0, point.period, direction, config.n_samples))
@@ -167,7 +172,7 @@ def backbone_curve(
             break
     stop_reason = stop_reason or continuation.stop_reason or "no point converged"
     return BackboneCurve(np.array(freq), np.array(amplitude), np.array(energies), "continued", stop_reason,
-                         evaluations, time.perf_counter() - began)
+                         evaluations, time.perf_counter() - began, tuple(orbits), start.phase_dof)
 
 
 def measured_points(
@@ -198,13 +203,16 @@ def _skipped(note: str, **extra: Any) -> dict[str, Any]:
 def show_backbone(
     model: StructuralModel, updated: StructuralModel, effect: Mapping[str, Any], bands: Sequence[Mapping[str, Any]],
     discrepancies: Sequence[Mapping[str, Any]], runs: Sequence[MeasuredRun], config: BackboneConfig = BackboneConfig(),
+    added: Sequence[AbstractElement] = (),
 ) -> dict[str, Any]:
-    """The ``backbone`` entry of the report: nominal and updated backbones and the measured points.
+    """The ``backbone`` entry of the report: nominal and updated backbones, the measured points and
+    the Gauss-Newton fit of the added elements' parameters to them (:mod:`.backbone_fit`).
 
     effect : the report's effect (``type``, ``dofs``: the amplitude is taken at its first connection)
     bands : the report's bands (``band_hz``, ``mode``, ``kind``); the one of ``config.mode``, or else
         the one that carries the discrepancy (:func:`~torchnnm.diagnose.find.affected_band`), is drawn
     discrepancies : the Find stage's records (per band and level)
+    added : the elements the update added to ``updated`` (their parameters are fitted)
     """
     if effect["type"] in (NONE, LINEAR_STIFFNESS, LINEAR_DAMPING):
         return _skipped(f"the effect is {effect['type']}: linear, so the backbone is the linear frequency "
@@ -240,8 +248,24 @@ def show_backbone(
             "is the linear frequency, drawn flat; the measured frequency change comes from the dissipative effect"
             if linear else f"NNM backbone of mode {mode} of the conservative part (no damping), "
                            f"continued to {config.margin:g} x the largest measured amplitude")
+    fit = None if linear else _fit(updated, added, measured, direction, updated_curve, config)
     return {"status": "linear" if linear else "computed", "note": note, **common,
-            "nominal": nominal_curve.as_dict(), "updated": updated_curve.as_dict(), "figure": "backbone.png"}
+            "nominal": nominal_curve.as_dict(), "updated": updated_curve.as_dict(), "fit": fit,
+            "figure": "backbone.png"}
+
+
+def _fit(updated: StructuralModel, added: Sequence[AbstractElement], measured: Sequence[Mapping[str, Any]],
+         direction: np.ndarray, curve: BackboneCurve, config: BackboneConfig) -> dict[str, Any] | None:
+    """The ``fit`` entry: the added conservative elements' parameters fitted to the measured points."""
+    conservative = updated.conservative_part()
+    indices = [i for i, e in enumerate(conservative.elements) if any(e is a for a in added)]
+    if not indices or curve.phase_dof is None:
+        return None
+    points = [MeasuredPoint(p["amplitude_m"], p["freq_hz"], p["use"], p["level"]) for p in measured]
+    fit = fit_backbone(conservative, indices, points, direction, (curve.amplitude, curve.orbits),
+                       phase_dof=curve.phase_dof, integrator=_integrator(conservative, config),
+                       config=BackboneFitConfig(n_samples=config.n_samples))
+    return fit.as_dict()
 
 
 def _at_amplitude(curve: BackboneCurve, amplitude: float) -> float | None:

@@ -71,6 +71,11 @@ def _plot_backbone(path: Path, backbone: dict[str, Any]) -> None:
         if points:
             ax.plot([p["amplitude_m"] * 1e3 for p in points], [p["freq_hz"] for p in points], marker,
                     mfc="none" if use == "validation" else "k", label=f"measured ({use})")
+    fit = backbone.get("fit")
+    fitted = [p for p in (fit or {}).get("points", []) if p["freq_fitted_hz"] is not None]
+    if fitted:
+        ax.plot([p["amplitude_m"] * 1e3 for p in fitted], [p["freq_fitted_hz"] for p in fitted], "rx",
+                label="backbone fit: NNM at the measured amplitudes")
     ax.set_xlabel(f"amplitude at {'-'.join(backbone['dofs'])} [mm]")
     ax.set_ylabel("frequency [Hz]")
     ax.set_title(f"mode {backbone['mode']}: NNM backbone against the measurement")
@@ -94,7 +99,26 @@ def _backbone_lines(backbone: dict[str, Any]) -> list[str]:
         curve = backbone[key]
         lines += ["", f"{key}: {len(curve['freq_hz'])} points, {curve['freq_hz'][0]:.4f} -> "
                       f"{curve['freq_hz'][-1]:.4f} Hz ({curve['stop_reason']}; {curve['seconds']:.1f} s)"]
+    return lines + _backbone_fit_lines(backbone.get("fit"))
+
+
+def _backbone_fit_lines(fit: dict[str, Any] | None) -> list[str]:
+    if not fit:
+        return []
+    lines = ["", f"Backbone fit ({fit['method']}): {fit['outcome']} after {fit['iterations']} iterations "
+                 f"({fit['seconds']:.1f} s); {fit['message']}.", "",
+             "| parameter | time-domain fit (start) | backbone fit | std |", "|---|---|---|---|"]
+    for name, entry in fit["parameters"].items():
+        std = "-" if entry["std"] is None else f"{entry['std']:.3g}"
+        lines.append(f"| {name} | {entry['start']:.5g} | {entry['value']:.5g} | {std} |")
+    rms = fit["rms_hz"]
+    lines += ["", "RMS frequency residual [Hz], start -> backbone fit: " + "; ".join(
+        f"{use} {_hz(rms[use]['start'])} -> {_hz(rms[use]['fitted'])}" for use in ("estimation", "validation")) + "."]
     return lines
+
+
+def _hz(value: float | None) -> str:
+    return "-" if value is None else f"{value:.4g}"
 
 
 def _excitation_lines(report: dict[str, Any]) -> list[str]:

@@ -548,7 +548,8 @@ def diagnose(
         "model": str(model_path), "campaign": str(campaign_path),
         "seconds": time.perf_counter() - started,
     }
-    report["backbone"] = (show_backbone(model, updated, effect, report["bands"], discrepancies, runs, config.backbone)
+    report["backbone"] = (show_backbone(model, updated, effect, report["bands"], discrepancies, runs, config.backbone,
+                                        added)
                           if runs else {"status": "skipped", "note": "no time-history run to measure amplitudes on"})
     say("show", f"backbone: {report['backbone']['status']} ({report['backbone']['note']})")
     write_report(out, report, runs, before, after, model, updated)

@@ -40,7 +40,7 @@ class CubicSpring(ConnectionElement):
 
     @classmethod
     def stacked_law_function(cls, elements: Sequence[CubicSpring]) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
-        k3 = torch.tensor([float(e.k3) for e in elements], dtype=torch.float64)
+        k3 = torch.tensor([number(e.k3) for e in elements], dtype=torch.float64)
         return lambda d, d_dot: k3 * (d * d * d)
 
     @classmethod

@@ -303,6 +303,27 @@ class FixedStepDopri8Integrator(AbstractIntegrator):
                        forcing=lambda records: vector_field.parameter_forcing(records, chosen))
         return run.tangents
 
+    def sampled_tangents(self, model: StructuralModel, z0: torch.Tensor, period: float, fractions: Sequence[float],
+                         parameters: Sequence[tuple[int, str]] = ()) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """States ``(F, 2n)`` and tangent rows ``(F, 2n + P, 2n)`` at the ``fractions`` of the period,
+        at the fixed step count :attr:`steps`: rows ``i < 2n`` are ``dz(t)/dz0_i``, the others
+        ``dz(t)/dp`` for scalar element parameters ``(element index, attribute)``, of the discrete
+        map. ``None`` where :attr:`steps` is not set or the model is not made of memoryless
+        connection elements."""
+        vector_field = _make_field(model)
+        if self.steps is None or not isinstance(vector_field, _LowRankField):
+            return None
+        elements = list(model.elements)
+        chosen = [(elements[index], index, name) for index, name in parameters]
+        size = z0.shape[-1]
+        start = torch.cat([torch.eye(size, dtype=z0.dtype), torch.zeros(len(chosen), size, dtype=z0.dtype)])
+
+        forcing = (lambda records: vector_field.parameter_forcing(records, chosen)) if chosen else None
+        with torch.no_grad():
+            run = _Run(vector_field, z0.reshape(1, -1), period, self.steps, check_fractions(fractions),
+                       state_scale(model, z0, period), start, forcing=forcing)
+        return torch.cat(run.outputs), torch.stack(run.sampled_tangents)
+
     def propagate(
         self,
         model: StructuralModel,
@@ -426,6 +447,7 @@ class _Run:
         self.outputs = outputs
         self.trajectory_error = (worst.view(shape) / scale).pow(2).mean(-1).sqrt().max()
         self.tangents, self.tangent_error = None, torch.zeros((), dtype=rows.dtype)
+        self.sampled_tangents: list[torch.Tensor] = []
         if tangents is not None:
             self._propagate_tangents(vector_field, records, tangents, scale,
                                      None if forcing is None else forcing(records))
@@ -438,7 +460,9 @@ class _Run:
                             scale: torch.Tensor, forcing: torch.Tensor | None = None) -> None:
         """The same stages for the tangent rows, with the law derivatives of the recorded stages;
         rates at a stage count as the other half of that stage's evaluation (not counted again).
-        ``forcing`` ``(S, m_t, 2n)`` is added to the rates at every stage (parameter tangents)."""
+        ``forcing`` ``(S, m_f, 2n)`` is added to the rates of the last ``m_f`` rows at every stage
+        (parameter tangents); the rows at the end of each fraction's segment are kept in
+        ``sampled_tangents``."""
         derivatives = vector_field.stage_operators(records)
         shape = tangents.shape
         size = (tangents / scale).abs().amax(dim=1, keepdim=True).clamp_min(1e-300) * scale
@@ -451,19 +475,22 @@ class _Run:
         inner = torch.empty_like(current)
         t, inner_flat = current.view(-1), inner.view(-1)
         stage = 0
+        forced = 0 if forcing is None else shape[0] - forcing.shape[1]  # the forced rows are the last ones
+        self.sampled_tangents = []
         for count, (stage_weights, step_weights, error_weights) in self.plan:
             for _ in range(count):
                 vector_field.tangent_rate(current, derivatives, stage, k[0])
                 if forcing is not None:
-                    k[0].add_(forcing[stage])
+                    k[0][forced:].add_(forcing[stage])
                 for i in range(1, _STAGES):
                     torch.addmv(t, prefixes[i - 1], stage_weights[i - 1], out=inner_flat)
                     vector_field.tangent_rate(inner, derivatives, stage + i, k[i])
                     if forcing is not None:
-                        k[i].add_(forcing[stage + i])
+                        k[i][forced:].add_(forcing[stage + i])
                 torch.maximum(worst, torch.mv(every, error_weights).abs_(), out=worst)
                 t.addmv_(every, step_weights)
                 stage += _STAGES
+            self.sampled_tangents.append(current.clone())
         if not bool(torch.isfinite(t).all()):
             raise IntegrationError("fixed_dopri8: the tangents are not finite after one period")
         self.tangents = current
