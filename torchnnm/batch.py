@@ -194,6 +194,9 @@ def prepare_run_dir(experiment: ExperimentConfig, run_dir: Path, *, resume: bool
                              f"({'; '.join(differences)}); choose another output folder")
         record.setdefault("resumed", []).append({"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                                                  "versions": versions()})
+    elif resume:
+        raise ValueError(f"--resume: output.dir {run_dir} holds no run to resume (no experiment.json); run without "
+                         "--resume to start it")
     else:
         record = {"config_file": str(experiment.source), "overrides": list(experiment.overrides),
                   "versions": versions(), "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 
 # Only light modules here: each command imports what it runs (torch, Dask, matplotlib, TensorBoard),
 # so that --help, argument errors and `examples` start in well under a second.
+from .cli_types import name_list, non_negative, positive, positive_finite, positive_int
 from .diagnose import command as diagnose_command
 from .examples import example_path, list_examples
 
@@ -39,30 +40,6 @@ class ExitCode(enum.IntEnum):
     CONNECTION = 69  # a service (the Dask scheduler) is not available (sysexits EX_UNAVAILABLE)
     IO_ERROR = 74  # a file could not be read or written (sysexits EX_IOERR)
     INTERRUPTED = 130  # Ctrl-C: what was computed is kept
-
-
-def _positive(text: str) -> float:
-    value = float(text)
-    if not value > 0 or math.isnan(value):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return value
-
-
-def _names(text: str) -> tuple[str, ...]:
-    names = tuple(name.strip() for name in text.split(","))
-    if not all(names):
-        raise argparse.ArgumentTypeError(f"must be comma-separated names like k3,nonlinearity.1.gap, got {text!r}")
-    return names
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
-    return value
 
 
 def _written(*paths: Path) -> str:
@@ -82,59 +59,59 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     backbone.add_argument("model", help="model TOML file, or the name of a built-in example "
                                         f"({', '.join(list_examples())})")
-    backbone.add_argument("--mode", type=int, required=True, help="linear mode number, 1-based, ascending frequency")
-    backbone.add_argument("--energy-max", type=_positive, required=True, help="stop after this energy [J]")
+    backbone.add_argument("--mode", type=positive_int, required=True, help="linear mode number, 1-based, ascending frequency")
+    backbone.add_argument("--energy-max", type=positive_finite, required=True, help="stop after this energy [J]")
     backbone.add_argument("--out", type=Path, required=True, help="output folder")
-    backbone.add_argument("--energy-start", type=_positive, default=None,
+    backbone.add_argument("--energy-start", type=positive_finite, default=None,
                           help="energy of the first point [J] (default: where nonlinear forces are 1e-4 of linear ones)")
-    backbone.add_argument("--energy-min", type=float, default=0.0, help="stop below this energy [J]")
-    backbone.add_argument("--freq-min", type=float, default=0.0, help="stop below this frequency [Hz]")
-    backbone.add_argument("--freq-max", type=float, default=math.inf, help="stop above this frequency [Hz]")
-    backbone.add_argument("--max-points", type=int, default=500, help="stop after this many points")
-    backbone.add_argument("--tol", type=_positive, default=None,
+    backbone.add_argument("--energy-min", type=non_negative, default=0.0, help="stop below this energy [J]")
+    backbone.add_argument("--freq-min", type=non_negative, default=0.0, help="stop below this frequency [Hz]")
+    backbone.add_argument("--freq-max", type=positive, default=math.inf, help="stop above this frequency [Hz]")
+    backbone.add_argument("--max-points", type=positive_int, default=500, help="stop after this many points")
+    backbone.add_argument("--tol", type=positive, default=None,
                           help="Newton tolerance on ||H||/||z0|| (default 1e-9, or 100 x the integrator's "
                                "rtol where that is larger)")
-    backbone.add_argument("--max-iterations", type=int, default=8, help="Newton iterations per step")
-    backbone.add_argument("--ds", type=_positive, default=None,
+    backbone.add_argument("--max-iterations", type=positive_int, default=8, help="Newton iterations per step")
+    backbone.add_argument("--ds", type=positive, default=None,
                           help="first relative step (default 0.05, within --ds-min and --ds-max)")
-    backbone.add_argument("--ds-min", type=_positive, default=1e-5, help="smallest relative step")
-    backbone.add_argument("--ds-max", type=_positive, default=0.25, help="largest relative step")
-    backbone.add_argument("--max-turn", type=_positive, default=30.0,
+    backbone.add_argument("--ds-min", type=positive, default=1e-5, help="smallest relative step")
+    backbone.add_argument("--ds-max", type=positive, default=0.25, help="largest relative step")
+    backbone.add_argument("--max-turn", type=positive, default=30.0,
                           help="branch-jumping guard: largest tangent turn per step [deg]")
     backbone.add_argument("--phase", choices=("velocity", "orthogonal"), default="velocity",
                           help="phase condition: velocity (v_j(0)=0) or orthogonal (general, any periodic orbit)")
     backbone.add_argument("--integrator", default=None,
                           help="integrator name from the registry: fixed_dopri8 (default), torchdiffeq, modal_splitting")
     backbone.add_argument("--method", default="dopri8", help="torchdiffeq method (dopri8, dopri5, rk4, ...)")
-    backbone.add_argument("--rtol", type=_positive, default=None,
+    backbone.add_argument("--rtol", type=positive, default=None,
                           help="integrator tolerance relative to the orbit size (default: fixed_dopri8 1e-11, "
                                "torchdiffeq 1e-10)")
-    backbone.add_argument("--steps-per-period", type=int, default=256,
+    backbone.add_argument("--steps-per-period", type=positive_int, default=256,
                           help="modal_splitting: smallest number of steps per period")
-    backbone.add_argument("--cutoff-hz", type=_positive, default=None,
+    backbone.add_argument("--cutoff-hz", type=positive, default=None,
                           help="modal_splitting: condense the modes above this frequency statically [Hz]")
     backbone.add_argument("--splitting-order", type=int, choices=(2, 4), default=2,
                           help="modal_splitting: 2 (Strang) or 4 (its composition: 5 kicks a step, "
                                "error falling by 16 when the steps double)")
-    backbone.add_argument("--drift-tol", type=_positive, default=1e-4,
+    backbone.add_argument("--drift-tol", type=positive, default=1e-4,
                           help="largest trivial-multiplier drift at which events are detected")
-    backbone.add_argument("--threads", type=_positive_int, default=1, help="torch threads (1 is steadiest here)")
+    backbone.add_argument("--threads", type=positive_int, default=1, help="torch threads (1 is steadiest here)")
     backbone.add_argument("--quiet", action="store_true", help="no per-point progress lines")
     backbone.add_argument("--follow-tongues", action="store_true",
                           help="follow the branch bifurcating at every located branch point (k:1 tongues) "
                                "and store it in OUT/tongue_N/ (N = 1, 2, ... in the order found; its run.json "
                                "records the k:1 ratio)")
-    backbone.add_argument("--tongue-points", type=int, default=60,
+    backbone.add_argument("--tongue-points", type=positive_int, default=60,
                           help="points per followed tongue (with --follow-tongues)")
     backbone.add_argument("--no-detection", action="store_true",
                           help="skip Floquet stability and bifurcation detection")
     backbone.add_argument("--reuse-final-jacobian", action="store_true",
                           help="with --no-detection: a converged point keeps its last Newton iterate's "
                                "Jacobian (one monodromy integration less per point)")
-    backbone.add_argument("--resonance-max-ratio", type=float, default=None,
+    backbone.add_argument("--resonance-max-ratio", type=non_negative, default=None,
                           help="follow the multiplier pairs of the coupled linear modes up to this frequency "
                                "ratio to the NNM, to find k:1 internal resonances narrower than a step (0: off)")
-    backbone.add_argument("--sensitivities", type=_names, default=(),
+    backbone.add_argument("--sensitivities", type=name_list, default=(),
                           help="comma-separated scalar parameters, e.g. k3 or nonlinearity.0.k3,nonlinearity.1.gap: "
                                "branch.csv gets a column dfreq_d_<name> per parameter, the derivative of each "
                                "point's frequency at fixed energy [Hz per unit]")
@@ -223,8 +200,11 @@ def _run_backbone(args: argparse.Namespace) -> int:
                                   resonance_max_ratio=args.resonance_max_ratio if args.resonance_max_ratio is not None
                                   else DetectionConfig.resonance_max_ratio),
     )
-    if args.tongue_points < 1:
-        raise ValueError(f"--tongue-points must be >= 1, got {args.tongue_points}")
+    if args.energy_start is not None and not args.energy_start < args.energy_max:
+        raise ValueError(f"--energy-start ({args.energy_start:g} J) must be below --energy-max ({args.energy_max:g} J)")
+    if args.resume and not any((args.out / name).exists() for name in ("branch.csv", "branch.npz", "run.json")):
+        raise ValueError(f"--resume: {args.out} holds no branch to resume (no branch.csv, branch.npz or run.json); "
+                         "run without --resume to start one")
     options: dict = {}
     integrator_name = args.integrator if args.integrator is not None else DEFAULT_INTEGRATOR
     if integrator_name == "torchdiffeq":

@@ -8,6 +8,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from ..cli_types import positive_int
 from .choices import INITIAL_STATES, METHODS
 
 
@@ -23,7 +24,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--out", required=True, help="output folder")
     parser.add_argument("--band", type=float, nargs=2, metavar=("F_LOW", "F_HIGH"),
                         help="analysis band [Hz] (default: the band every run's force excites)")
-    parser.add_argument("--substeps", type=int, default=2, help="RK4 steps per sample interval (default 2)")
+    parser.add_argument("--substeps", type=positive_int, default=2, help="RK4 steps per sample interval (default 2)")
     parser.add_argument("--transient", type=float, default=0.0,
                         help="seconds at the start of each run left out of the comparison (default 0)")
     parser.add_argument("--initial-state", choices=INITIAL_STATES, default="rest",
@@ -61,6 +62,10 @@ def run(args: argparse.Namespace) -> int:
     from .workflow import DiagnoseConfig, diagnose  # torch: only once the command runs
 
     locations = tuple(parse_location(item) for item in args.location) if args.location else None
+    if args.band is not None and not 0.0 <= args.band[0] < args.band[1]:
+        print(f"torchnnm diagnose: error: --band {args.band[0]:g} {args.band[1]:g}: needs 0 <= F_LOW < F_HIGH [Hz]",
+              file=sys.stderr)
+        return 2
     if Path(args.out).exists() and not Path(args.out).is_dir():
         print(f"torchnnm diagnose: error: --out {args.out}: is a file, not a folder", file=sys.stderr)
         return 2

@@ -225,6 +225,16 @@ def _refit_on(model: StructuralModel, choice: FittedCandidate, start: FitResult,
     return None if fit.status == FitStatus.DIVERGED else (factory, fit)
 
 
+def _check_locations(locations: Sequence | None, model: StructuralModel, model_path: Path) -> None:
+    """Refuse candidate locations that name DOFs the model does not have (before any data is read)."""
+    for entry in locations or ():
+        unknown = [label for member in Location.parse(entry).members for label in member.labels
+                   if label not in model.dof_labels]
+        if unknown:
+            raise ValueError(f"--location / locations: {', '.join(unknown)} is not a DOF of {model_path} "
+                             f"(its DOFs: {', '.join(model.dof_labels)})")
+
+
 def diagnose(
     model_path: str | Path,
     campaign_path: str | Path,
@@ -245,6 +255,7 @@ def diagnose(
         raise ValueError(f"{out}: holds a diagnosis already (report.json); choose another --out or pass --overwrite")
     started = time.perf_counter()
     model = load_model(model_path)
+    _check_locations(config.locations, model, model_path)
     campaign = read_campaign(campaign_path, dof_labels=model.dof_labels)
     uses, split = split_uses(campaign)
     frf_pairs = [(run, use) for run, use in zip(campaign.runs, uses) if run.kind in FRF_KINDS]
