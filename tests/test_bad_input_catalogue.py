@@ -11,6 +11,7 @@ import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from torchnnm.cli import ExitCode, main
@@ -30,7 +31,7 @@ class Case:
 
     argv: tuple[str, ...]
     needles: tuple[str, ...]
-    files: tuple[tuple[str, str], ...] = (("model.toml", CUBIC),)
+    files: tuple[tuple[str, str | bytes], ...] = (("model.toml", CUBIC),)
     code: ExitCode = ExitCode.BAD_INPUT
 
 
@@ -161,6 +162,15 @@ CASES: dict[str, Case] = {
                                             (("model.toml", CUBIC), ("campaign.toml", CAMPAIGN.replace("swept_sine", "chirp")))),
     "campaign without runs": Case(("diagnose", "{dir}/model.toml", "{dir}/campaign.toml", "--out", "{out}"),
                                   ("campaign.toml", "run"), (("model.toml", CUBIC), ("campaign.toml", '[campaign]\nname = "c"\n'))),
+    "UFF file of random bytes": Case(("diagnose", "{dir}/model.toml", "{dir}/campaign.toml", "--out", "{out}"),
+                                     ("run1.uff", "not a UFF file", "binary"),
+                                     (("model.toml", CUBIC), ("campaign.toml", CAMPAIGN),
+                                      ("run1.uff", bytes(range(256)) * 8))),
+    "UFF file of plain text": Case(("diagnose", "{dir}/model.toml", "{dir}/campaign.toml", "--out", "{out}"),
+                                   ("run1.uff", "not a UFF file", "hello"),
+                                   (("model.toml", CUBIC), ("campaign.toml", CAMPAIGN), ("run1.uff", "hello\nworld\n"))),
+    "UFF file empty": Case(("diagnose", "{dir}/model.toml", "{dir}/campaign.toml", "--out", "{out}"),
+                           ("run1.uff", "empty"), (("model.toml", CUBIC), ("campaign.toml", CAMPAIGN), ("run1.uff", ""))),
     "diagnose band reversed": Case(("diagnose", "{dir}/model.toml", "{dir}/campaign.toml", "--out", "{out}",
                                     "--band", "30", "10"), ("--band",),
                                    (("model.toml", CUBIC), ("campaign.toml", CAMPAIGN))),
@@ -187,8 +197,11 @@ def _hashes(folder: Path) -> dict[str, str]:
 @pytest.mark.parametrize("name", list(CASES))
 def test_bad_input_ends_with_a_clear_message_and_changes_nothing(name, tmp_path, capsys):
     case = CASES[name]
-    for file_name, text in case.files:
-        (tmp_path / file_name).write_text(text.replace("{dir}", str(tmp_path)))
+    for file_name, content in case.files:
+        if isinstance(content, bytes):
+            (tmp_path / file_name).write_bytes(content)
+        else:
+            (tmp_path / file_name).write_text(content.replace("{dir}", str(tmp_path)))
     argv = [a.replace("{dir}", str(tmp_path)).replace("{out}", str(tmp_path / "out")) for a in case.argv]
     before = _hashes(tmp_path)
     try:
@@ -202,3 +215,20 @@ def test_bad_input_ends_with_a_clear_message_and_changes_nothing(name, tmp_path,
     for needle in case.needles:
         assert needle in message, f"{needle!r} not in {message!r}"
     assert _hashes(tmp_path) == before, "a file of the case's folder changed or appeared"
+
+
+def test_a_run_whose_force_is_all_zeros_is_named_as_not_excited(tmp_path, capsys):
+    from torchnnm.gvt.records import Channel, TimeHistory
+    from torchnnm.io.uff import write_time_history
+
+    time = np.arange(2000) / 200.0
+    write_time_history(tmp_path / "run1.uff", TimeHistory(200.0, (Channel("1:1", "force"), Channel("1:1", "acceleration")),
+                                                          np.vstack([np.zeros_like(time), np.sin(time)])))
+    (tmp_path / "model.toml").write_text(CUBIC)
+    (tmp_path / "campaign.toml").write_text(CAMPAIGN)
+    before = _hashes(tmp_path)
+    code = main(["diagnose", str(tmp_path / "model.toml"), str(tmp_path / "campaign.toml"), "--out", str(tmp_path / "o")])
+    message = capsys.readouterr().err
+    assert code == ExitCode.BAD_INPUT
+    assert "campaign.toml" in message and "run1.uff" in message and "force@1:1" in message and "only zeros" in message
+    assert _hashes(tmp_path) == before

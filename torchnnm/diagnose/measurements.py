@@ -118,8 +118,15 @@ def prepare_runs(
             else:
                 channels.append(channel)
                 rows.append(row)
-        if not channels or not np.any(force):
-            skipped.append(f"{run.file}: needs a force channel and at least one response channel")
+        forces = [c for c in record.channels if c.quantity == "force"]
+        if not forces or not channels:
+            skipped.append(f"{run.file}: needs a force channel and at least one response channel (it has "
+                           f"{len(forces)} force and {len(channels)} response channels)")
+            continue
+        if not np.any(force):
+            skipped.append(f"{run.file}: {'its force channels' if len(forces) > 1 else 'its force channel'} "
+                           f"({', '.join(str(c) for c in forces)}) {'hold' if len(forces) > 1 else 'holds'} only "
+                           "zeros: the run was not excited")
             continue
         fs = record.sample_rate
         excitation, force = force, band_limit(force.T, fs, band).T

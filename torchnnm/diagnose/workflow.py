@@ -225,6 +225,12 @@ def _refit_on(model: StructuralModel, choice: FittedCandidate, start: FitResult,
     return None if fit.status == FitStatus.DIVERGED else (factory, fit)
 
 
+def _frf_band(frf_runs: Sequence[FrfRun], config: DiagnoseConfig) -> tuple[float, float]:
+    """The analysis band of FRF runs alone: the given one, else their lines' span [Hz]."""
+    lines = np.concatenate([run.frequency for run in frf_runs])
+    return config.band or (float(lines.min()), float(lines.max()))
+
+
 def _check_locations(locations: Sequence | None, model: StructuralModel, model_path: Path) -> None:
     """Refuse candidate locations that name DOFs the model does not have (before any data is read)."""
     for entry in locations or ():
@@ -264,12 +270,13 @@ def diagnose(
     excitation = None
     if has_time:
         rates = {run.data.sample_rate for run in campaign.runs if run.kind not in FRF_KINDS}
-        provisional, _, _ = prepare_runs(model, campaign, (0.0, max(rates) / 2.0))
-        excitation = summarise(model, provisional, config.band)
-        band = excitation.band_hz
+        provisional, unusable, _ = prepare_runs(model, campaign, (0.0, max(rates) / 2.0))
+        if not provisional and not frf_runs:
+            raise ValueError(f"{campaign_path}: no run can be used: " + "; ".join(unusable))
+        excitation = summarise(model, provisional, config.band) if provisional else None
+        band = excitation.band_hz if excitation else _frf_band(frf_runs, config)
     else:
-        lines = np.concatenate([run.frequency for run in frf_runs])
-        band = config.band or (float(lines.min()), float(lines.max()))
+        band = _frf_band(frf_runs, config)
     sim_config = SimulationConfig(tuple(float(b) for b in band), config.substeps, config.transient,
                                   config.initial_state)
     runs, skipped, _ = prepare_runs(model, campaign, sim_config.band) if has_time else ([], [], split)

@@ -112,8 +112,18 @@ def _write(path: str | Path, sets: list[dict[str, Any]]) -> None:
 def _read_sets(path: Path) -> list[dict[str, Any]]:
     if not path.is_file():
         raise UffError(path, "(file)", "file not found")
-    # Every UFF dataset closes with a "    -1" line; pyuff silently drops an unclosed last one.
-    tail = path.read_bytes().rstrip()[-6:]
+    content = path.read_bytes()
+    # Every UFF dataset opens and closes with a "    -1" line; pyuff silently drops an unclosed last one.
+    first = content.lstrip()[:6]
+    if not first.startswith(b"-1") or first[2:3] not in (b"\n", b"\r", b" ", b""):
+        head = content.lstrip()[:24]
+        if not head:
+            raise UffError(path, "(file)", "is empty")
+        shown = (repr(head.decode("ascii").splitlines()[0]) if all(32 <= b < 127 or b in (9, 10, 13) for b in head)
+                 else "binary data")
+        raise UffError(path, "(file)", "is not a UFF file: it does not begin with the '-1' line that opens a "
+                                       f"dataset (it begins with {shown})")
+    tail = content.rstrip()[-6:]
     if tail.strip() != b"-1":
         raise UffError(path, "(file)", "ends inside a dataset (no closing '-1' line): the file is truncated")
     try:
