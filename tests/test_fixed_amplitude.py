@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import math
 
-import mpmath
 import numpy as np
 import pytest
 import torch
 
-from torchnnm.elements import ELEMENT_TYPES
+from duffing_closed_form import assert_matches_closed_form, duffing, frequency_at_amplitude
 from torchnnm.examples import example_path
 from torchnnm.fixed_amplitude import (
     FirstHarmonicAmplitude, FixedAmplitudeError, correct_at_amplitude, nnm_at_amplitude,
@@ -22,35 +21,9 @@ from torchnnm.fixed_amplitude import (
 from torchnnm.flow import Flow
 from torchnnm.integrators import make_integrator
 from torchnnm.io.model_file import load_model
-from torchnnm.model import StructuralModel
 from torchnnm.shooting import ShootingProblem, VelocityPhase
 
 F64 = torch.float64
-
-
-def duffing(k: float, k3: float, m: float) -> StructuralModel:
-    return StructuralModel(m * torch.eye(1, dtype=F64), k * torch.eye(1, dtype=F64),
-                           [ELEMENT_TYPES["cubic_spring"](1, [0], k3)])
-
-
-def exact_frequency_at_amplitude(k3: float, k: float, m: float, a1: float) -> mpmath.mpf:
-    """``m x'' + k x + k3 x^3 = 0``: the frequency [Hz] of the orbit whose first harmonic is ``a1``.
-
-    ``x = X cn(w t | p)`` with ``w^2 = (k + k3 X^2) / m``, ``p = k3 X^2 / (2 (k + k3 X^2))``, period
-    ``4 K(p) / w``; the first harmonic is ``(8 / T) int_0^{T/4} x cos(2 pi t / T) dt``."""
-    k3, k, m, a1 = (mpmath.mpf(v) for v in (k3, k, m, a1))
-
-    def orbit(big_x: mpmath.mpf) -> tuple[mpmath.mpf, mpmath.mpf]:
-        w = mpmath.sqrt((k + k3 * big_x**2) / m)
-        p = k3 * big_x**2 / (2 * (k + k3 * big_x**2))
-        period = 4 * mpmath.ellipk(p) / w
-        harmonic = 8 / period * mpmath.quad(
-            lambda t: big_x * mpmath.re(mpmath.ellipfun("cn", w * t, m=p)) * mpmath.cos(2 * mpmath.pi * t / period),
-            [0, period / 4])
-        return harmonic, 1 / period
-
-    big_x = mpmath.findroot(lambda x: orbit(x)[0] - a1, a1)
-    return mpmath.re(orbit(big_x)[1])
 
 
 @pytest.mark.parametrize("k3, amplitude", [(0.5, 1.0), (-0.05, 1.5)])
@@ -60,16 +33,8 @@ def test_duffing_frequency_at_fixed_amplitude_and_its_derivatives_match_the_clos
     guess = (torch.tensor([amplitude, 0.0], dtype=F64), 2 * math.pi * math.sqrt(m / k))
     point = nnm_at_amplitude(model, FirstHarmonicAmplitude([1.0]), amplitude, guess, phase_dof=0,
                              integrator=make_integrator("fixed_dopri8"))
-    params = dict(model.named_parameters())
-    got = torch.autograd.grad(point.freq_hz, [params["nonlinearity.0.k3"], params["stiffness"], params["mass"]])
-    mpmath.mp.dps = 25
-    exact = exact_frequency_at_amplitude(k3, k, m, amplitude)
-    assert float(point.freq_hz.detach()) == pytest.approx(float(exact), rel=1e-10)
-    references = [mpmath.diff(lambda q: exact_frequency_at_amplitude(q, k, m, amplitude), k3),
-                  mpmath.diff(lambda q: exact_frequency_at_amplitude(k3, q, m, amplitude), k),
-                  mpmath.diff(lambda q: exact_frequency_at_amplitude(k3, k, q, amplitude), m)]
-    for value, reference in zip(got, references):
-        assert float(value) == pytest.approx(float(reference), rel=1e-8)
+    assert_matches_closed_form(point.freq_hz, model, frequency_at_amplitude, k3, k, m, amplitude,
+                               rel_freq=1e-10, rel_derivative=1e-8)
 
 
 def test_scalar_parameters_take_the_forward_tangents_and_agree_with_autograd_through_the_orbit():

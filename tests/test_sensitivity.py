@@ -16,6 +16,7 @@ import mpmath
 import pytest
 import torch
 
+from duffing_closed_form import assert_matches_closed_form, duffing, frequency_at_energy
 from torchnnm import nnm_at_energy
 from torchnnm.elements import ELEMENT_TYPES
 from torchnnm.examples import example_path
@@ -27,35 +28,13 @@ from torchnnm.sensitivity import SensitivityError
 F64 = torch.float64
 
 
-def duffing(k: float, k3: float, m: float = 1.0) -> StructuralModel:
-    return StructuralModel(m * torch.eye(1, dtype=F64), k * torch.eye(1, dtype=F64),
-                           [ELEMENT_TYPES["cubic_spring"](1, [0], k3)])
-
-
-def duffing_frequency(k3: float, k: float, m: float, energy: float) -> mpmath.mpf:
-    """``m x'' + k x + k3 x^3 = 0`` at energy ``E``: ``x = A cn(w t | p)``, ``w^2 = (k + k3 A^2) / m``,
-    ``p = k3 A^2 / (2 (k + k3 A^2))``, period ``4 K(p) / w``, with ``E = k A^2 / 2 + k3 A^4 / 4``."""
-    k3, k, m, energy = (mpmath.mpf(v) for v in (k3, k, m, energy))
-    a2 = (-k + mpmath.sqrt(k * k + 4 * k3 * energy)) / k3
-    omega = mpmath.sqrt((k + k3 * a2) / m)
-    return omega / (4 * mpmath.ellipk(k3 * a2 / (2 * (k + k3 * a2))))
-
-
 @pytest.mark.parametrize("k3, energy", [(0.5, 0.8), (-0.05, 1.5)])
 def test_duffing_frequency_derivatives_match_the_elliptic_closed_form(k3, energy):
     k, m = 1.3, 0.9
     model = duffing(k, k3, m).requires_grad_()
     point = nnm_at_energy(model, mode=1, energy=energy)
-    params = dict(model.named_parameters())
-    got = torch.autograd.grad(point.freq_hz, [params["nonlinearity.0.k3"], params["stiffness"], params["mass"]])
-    mpmath.mp.dps = 40
-    exact_f = duffing_frequency(k3, k, m, energy)
-    assert float(point.freq_hz.detach()) == pytest.approx(float(exact_f), rel=1e-9)
-    references = [mpmath.diff(lambda q: duffing_frequency(q, k, m, energy), k3),
-                  mpmath.diff(lambda q: duffing_frequency(k3, q, m, energy), k),
-                  mpmath.diff(lambda q: duffing_frequency(k3, k, q, energy), m)]
-    for value, reference in zip(got, references):
-        assert float(value) == pytest.approx(float(reference), rel=1e-7)
+    assert_matches_closed_form(point.freq_hz, model, frequency_at_energy, k3, k, m, energy,
+                               rel_freq=1e-9, rel_derivative=1e-7, digits=40)
 
 
 def _twodof_frequency(energy: float, integrator=None, energy_start=None, **changes: float) -> float:  # noqa: ANN001
@@ -103,15 +82,8 @@ def test_modal_splitting_matrix_derivatives_match_the_elliptic_closed_form():
     model = duffing(k, k3, m).requires_grad_()
     integrator = ModalSplittingIntegrator(steps_per_period=256, order=4)
     point = nnm_at_energy(model, mode=1, energy=energy, integrator=integrator, energy_start=0.75)
-    params = dict(model.named_parameters())
-    got = torch.autograd.grad(point.freq_hz, [params["nonlinearity.0.k3"], params["stiffness"], params["mass"]])
-    mpmath.mp.dps = 40
-    assert float(point.freq_hz.detach()) == pytest.approx(float(duffing_frequency(k3, k, m, energy)), rel=1e-9)
-    references = [mpmath.diff(lambda q: duffing_frequency(q, k, m, energy), k3),
-                  mpmath.diff(lambda q: duffing_frequency(k3, q, m, energy), k),
-                  mpmath.diff(lambda q: duffing_frequency(k3, k, q, energy), m)]
-    for value, reference in zip(got, references):
-        assert float(value) == pytest.approx(float(reference), rel=1e-6)
+    assert_matches_closed_form(point.freq_hz, model, frequency_at_energy, k3, k, m, energy,
+                               rel_freq=1e-9, rel_derivative=1e-6, digits=40)
 
 
 def test_modal_splitting_with_a_condensed_mode_mass_derivative_matches_finite_differences():
@@ -135,7 +107,7 @@ def test_a_loss_backpropagates_into_the_parameters_grad():
     loss = (point.freq_hz - target) ** 2
     loss.backward()
     mpmath.mp.dps = 40
-    slope = float(mpmath.diff(lambda q: duffing_frequency(q, 1.0, 1.0, 0.8), 0.5))
+    slope = float(mpmath.diff(lambda q: frequency_at_energy(q, 1.0, 1.0, 0.8), 0.5))
     assert float(k3.grad) == pytest.approx(2 * (float(point.freq_hz.detach()) - target) * slope, rel=1e-7)
     assert model.stiffness.grad is None  # frozen parameters take no gradient
 
@@ -171,7 +143,7 @@ def test_an_in_place_change_of_a_parameter_reaches_the_solver():
         model.get_parameter("nonlinearity.0.k3").mul_(2.0)
     after = float(nnm_at_energy(model, mode=1, energy=0.8).freq_hz)
     mpmath.mp.dps = 30
-    assert after == pytest.approx(float(duffing_frequency(1.0, 2.0, 1.0, 0.8)), rel=1e-9)
+    assert after == pytest.approx(float(frequency_at_energy(1.0, 2.0, 1.0, 0.8)), rel=1e-9)
     assert not math.isclose(before, after, rel_tol=1e-3)
 
 
@@ -205,7 +177,7 @@ def test_branch_columns_hold_the_frequency_derivative_of_every_point(tmp_path):
     mpmath.mp.dps = 40
     for row in rows:
         energy = float(row["energy"])
-        exact = mpmath.diff(lambda q: duffing_frequency(q, 1.3, 0.9, energy), 0.5)
+        exact = mpmath.diff(lambda q: frequency_at_energy(q, 1.3, 0.9, energy), 0.5)
         assert float(row["dfreq_d_nonlinearity.0.k3"]) == pytest.approx(float(exact), rel=1e-7)
     before = (out / "branch.csv").read_bytes()
     again = subprocess.run(command[:8] + ["2.0"] + command[9:] + ["--resume"], capture_output=True, text=True,
