@@ -15,8 +15,10 @@ import torch
 from scipy.integrate import solve_ivp
 
 import reference
-from torchnnm.diagnose.backbone import backbone_curve
-from torchnnm.diagnose.backbone_fit import BackboneFitOutcome, MeasuredPoint, fit_backbone, fit_variables
+from torchnnm.diagnose.backbone import backbone_curve, predicted_shift
+from torchnnm.diagnose.backbone_fit import (
+    BackboneFitConfig, BackboneFitOutcome, MeasuredPoint, ValidationVerdict, fit_backbone, fit_variables,
+)
 from torchnnm.elements import ELEMENT_TYPES
 from torchnnm.examples import example_path
 from torchnnm.integrators import make_integrator
@@ -59,8 +61,9 @@ def test_gauss_newton_recovers_the_reference_k3_from_the_frequency_amplitude_poi
     direction = np.array([1.0, 0.0])
     curve = backbone_curve(model, 1, direction, max(p.amplitude_m for p in measured))
     fit = fit_backbone(model, [0], measured, direction, (curve.amplitude, curve.orbits), phase_dof=curve.phase_dof,
-                       integrator=make_integrator("fixed_dopri8"))
+                       integrator=make_integrator("fixed_dopri8"), config=BackboneFitConfig(orbit_tol=1e-10))
     assert fit.outcome is BackboneFitOutcome.CONVERGED, fit.message
+    assert fit.validation is ValidationVerdict.BETTER
     assert fit.variables == ("cubic_spring.k3",)
     assert fit.values[0] == pytest.approx(TRUE_K3, rel=1e-6)
     assert fit.iterations <= 6
@@ -92,3 +95,16 @@ def test_members_of_a_group_share_their_parameters_and_the_smoothing_stays_fixed
     assert [v.name for v in variables] == ["cubic_spring.k3", "clearance_spring.gap", "clearance_spring.stiffness"]
     assert variables[0].entries == ((0, "k3", None), (1, "k3", None))
 
+
+
+def test_the_predicted_first_order_shift_matches_the_reference_backbone_at_small_amplitude():
+    """The Show stage draws the mode whose predicted shift at the measured amplitude is largest;
+    the prediction is the first-order (describing-function) shift, checked against the reference
+    backbone at an amplitude where the shift is 0.2 %: agreement to the second-order remainder."""
+    model = load_model(example_path("twodof"))
+    (amplitude, freq), = _reference_points([0.02])
+    f0 = 1.0 / (2 * np.pi)  # the in-phase mode's linear frequency
+    predicted = predicted_shift(model, list(model.elements), 1, np.array([1.0, 0.0]), amplitude)
+    assert 1e-3 < predicted < 1e-2
+    # first order: the relative remainder is of the order of the shift itself
+    assert abs(predicted / (freq / f0 - 1.0) - 1.0) < 2.0 * predicted

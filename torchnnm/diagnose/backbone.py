@@ -37,6 +37,7 @@ from ..shooting import ShootingProblem, VelocityPhase
 from .backbone_fit import BackboneFitConfig, MeasuredPoint, fit_backbone
 from .candidates import LINEAR_DAMPING, LINEAR_STIFFNESS, NONE, Location
 from .find import affected_band
+from .harmonic import describing_function
 from .measurements import MeasuredRun, displacement
 
 AMPLITUDE_MEASURE = "first-harmonic amplitude of the deformation at the location [m]"
@@ -209,8 +210,10 @@ def show_backbone(
     the Gauss-Newton fit of the added elements' parameters to them (:mod:`.backbone_fit`).
 
     effect : the report's effect (``type``, ``dofs``: the amplitude is taken at its first connection)
-    bands : the report's bands (``band_hz``, ``mode``, ``kind``); the one of ``config.mode``, or else
-        the one that carries the discrepancy (:func:`~torchnnm.diagnose.find.affected_band`), is drawn
+    bands : the report's bands (``band_hz``, ``mode``, ``kind``); the one of ``config.mode`` is drawn, or
+        else the amplitude-dependent one whose mode the added elements move most at the measured
+        amplitudes (:func:`predicted_shift`; a band at the edge of the excitation can show a steep
+        but spurious trend)
     discrepancies : the Find stage's records (per band and level)
     added : the elements the update added to ``updated`` (their parameters are fitted)
     """
@@ -218,7 +221,7 @@ def show_backbone(
         return _skipped(f"the effect is {effect['type']}: linear, so the backbone is the linear frequency "
                         "of the mode (no amplitude dependence to draw)")
     if config.mode is None:
-        band = affected_band(bands)
+        band = _informative_band(updated, added, bands, discrepancies, runs, Location(tuple(effect["dofs"])))
     else:
         band = next((b for b in bands if b["mode"] == config.mode), None)
         if band is None:
@@ -252,6 +255,51 @@ def show_backbone(
     return {"status": "linear" if linear else "computed", "note": note, **common,
             "nominal": nominal_curve.as_dict(), "updated": updated_curve.as_dict(), "fit": fit,
             "figure": "backbone.png"}
+
+
+def predicted_shift(model: StructuralModel, elements: Sequence[AbstractElement], mode: int, direction: np.ndarray,
+                    amplitude: float) -> float:
+    """First-order relative frequency change of linear mode ``mode`` (1-based) of ``model`` when the
+    deformation ``direction' x`` moves at ``amplitude`` [m]: ``sum_e (Re N_e(a_e) - Re N_e(0))
+    (b_e' phi)^2 / (2 w^2)`` over the connection ``elements`` (describing functions ``N_e`` at
+    their own deformation amplitudes ``a_e`` in the mode's shape)."""
+    modes = model.linear_modes()
+    phi, omega = modes.shapes[:, mode - 1], float(modes.omega[mode - 1])
+    coupling = abs(float(direction @ phi))
+    if coupling == 0.0 or omega <= 0.0:
+        return 0.0
+    change = 0.0
+    for element in elements:
+        if not isinstance(element, ConnectionElement):
+            continue
+        b = np.zeros(model.n_dofs)
+        b[element.dofs[0]] = 1.0
+        if len(element.dofs) == 2:
+            b[element.dofs[1]] = -1.0
+        share = float(b @ phi)
+        values = describing_function(element, np.array([amplitude * abs(share) / coupling, 0.0]), omega)
+        change += float(values[0].real - values[1].real) * share * share
+    return abs(change) / (2.0 * omega * omega)
+
+
+def _informative_band(updated: StructuralModel, added: Sequence[AbstractElement], bands: Sequence[Mapping[str, Any]],
+                      discrepancies: Sequence[Mapping[str, Any]], runs: Sequence[MeasuredRun], location: Location
+                      ) -> Mapping[str, Any] | None:
+    """The amplitude-dependent band whose mode the added elements move most at its largest measured
+    deformation (:func:`predicted_shift`): the backbone that the measurement can check. Without a
+    prediction (no added connection element, no measured point) the Find stage's
+    :func:`~torchnnm.diagnose.find.affected_band`."""
+    dependent = [b for b in bands if b["kind"] == "amplitude_dependent"] or list(bands)
+    direction = location.vector(updated)
+    scores = []
+    for band in dependent:
+        rows = [d for d in discrepancies if d["mode"] == band["mode"]]
+        points = measured_points(runs, rows, location, tuple(band["band_hz"]))
+        if points:
+            top = max(p["amplitude_m"] for p in points)
+            scores.append((predicted_shift(updated, added, int(band["mode"]), direction, top), band))
+    best = max(scores, key=lambda item: item[0], default=(0.0, None))
+    return best[1] if best[0] > 0.0 else affected_band(bands)
 
 
 def _fit(updated: StructuralModel, added: Sequence[AbstractElement], measured: Sequence[Mapping[str, Any]],

@@ -43,19 +43,30 @@ class BackboneFitOutcome(enum.Enum):
     NOT_CORRECTED = "no orbit at a measured amplitude"
 
 
+class ValidationVerdict(enum.Enum):
+    """How the fitted parameters predict the validation levels' points, against the start (time-domain) ones."""
+
+    BETTER = "the backbone fit predicts the validation levels better than the time-domain fit"
+    WORSE = ("the backbone fit predicts the validation levels worse than the time-domain fit: the measured "
+             "points are biased backbone estimates (sweep rate, damping, a jump past a fold); keep the time-domain fit")
+    NOT_MEASURED = "no validation level on the backbone"
+
+
 @dataclass(frozen=True)
 class BackboneFitConfig:
     """max_iterations : Gauss-Newton iterations at most;  step_rtol : converged when every
     parameter moves by less than this, relative;  cost_rtol : converged when the full step would
     lower the sum of squares by less than this fraction of it (the residual left is out of the
     parameters' reach);  halvings : step halvings per iteration at most;  n_samples : samples per
-    period of the first-harmonic amplitude."""
+    period of the first-harmonic amplitude;  orbit_tol : the corrector's tolerance on ``|H| / |z0|``
+    and on the amplitude, relative (measured frequencies are known to 1e-4 at best)."""
 
     max_iterations: int = 8
     step_rtol: float = 1e-6
     cost_rtol: float = 1e-6
     halvings: int = 5
     n_samples: int = 64
+    orbit_tol: float = 1e-7
 
 
 @dataclass(frozen=True)
@@ -123,9 +134,17 @@ class BackboneFit:
         residuals = [m - p.freq_hz for p, m in zip(self.points, model) if p.use == use and m is not None]
         return float(np.sqrt(np.mean(np.square(residuals)))) if residuals else None
 
+    @property
+    def validation(self) -> ValidationVerdict:
+        start, fitted = self.rms_hz("validation", False), self.rms_hz("validation", True)
+        if start is None or fitted is None:
+            return ValidationVerdict.NOT_MEASURED
+        return ValidationVerdict.BETTER if fitted < start else ValidationVerdict.WORSE
+
     def as_dict(self) -> dict[str, Any]:
         return {
             "outcome": self.outcome.value, "message": self.message, "iterations": self.iterations,
+            "validation": self.validation.value,
             "method": "Gauss-Newton on the NNM frequency at the measured amplitudes; Jacobian by implicit "
                       "differentiation at fixed first-harmonic amplitude",
             "parameters": {name: {"start": s, "value": v, "std": None if self.std is None else d}
@@ -158,7 +177,7 @@ class _Evaluator:
     """Frequencies and their fixed-amplitude derivatives of one model copy at the measured points."""
 
     def __init__(self, model: StructuralModel, variables: Sequence[FitVariable], direction: np.ndarray,
-                 phase_dof: int, integrator: AbstractIntegrator, n_samples: int) -> None:
+                 phase_dof: int, integrator: AbstractIntegrator, n_samples: int, tol: float) -> None:
         self.model = copy.deepcopy(model.conservative_part())
         self.model.requires_grad_(False)
         self.variables = variables
@@ -172,7 +191,7 @@ class _Evaluator:
                 name = f"nonlinearity.{index}.{attribute}"
                 self.leaves[name] = self.model.get_parameter(name).requires_grad_(True)
         self.amplitude = FirstHarmonicAmplitude(direction, n_samples=n_samples)
-        self.phase_dof, self.integrator = phase_dof, integrator
+        self.phase_dof, self.integrator, self.tol = phase_dof, integrator, tol
 
     def values(self) -> np.ndarray:
         return np.array([self._entry(*v.entries[0]) for v in self.variables])
@@ -196,7 +215,8 @@ class _Evaluator:
         for target, guess in zip(targets, guesses):
             with torch.set_grad_enabled(derivatives):
                 point = nnm_at_amplitude(self.model, self.amplitude, target, guess, phase_dof=self.phase_dof,
-                                         integrator=self.integrator, parameters=names if derivatives else [])
+                                         integrator=self.integrator, parameters=names if derivatives else [],
+                                         tol=self.tol)
             freqs.append(float(point.freq_hz.detach()))
             orbits.append((point.z0.detach(), float(point.period.detach())))
             if derivatives:
@@ -220,7 +240,7 @@ def fit_backbone(
     """
     began = time.perf_counter()
     variables = fit_variables(model, elements)
-    evaluator = _Evaluator(model, variables, direction, phase_dof, integrator, config.n_samples)
+    evaluator = _Evaluator(model, variables, direction, phase_dof, integrator, config.n_samples, config.orbit_tol)
     start = evaluator.values()
     amplitudes, orbits = branch
     located = [(p, _guess(np.asarray(amplitudes), orbits, p.amplitude_m)) for p in points]

@@ -113,7 +113,8 @@ def _backbone_fit_lines(fit: dict[str, Any] | None) -> list[str]:
         lines.append(f"| {name} | {entry['start']:.5g} | {entry['value']:.5g} | {std} |")
     rms = fit["rms_hz"]
     lines += ["", "RMS frequency residual [Hz], start -> backbone fit: " + "; ".join(
-        f"{use} {_hz(rms[use]['start'])} -> {_hz(rms[use]['fitted'])}" for use in ("estimation", "validation")) + "."]
+        f"{use} {_hz(rms[use]['start'])} -> {_hz(rms[use]['fitted'])}" for use in ("estimation", "validation")) + "; "
+        + fit["validation"] + "."]
     return lines
 
 
