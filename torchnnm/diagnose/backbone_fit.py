@@ -49,6 +49,7 @@ class ValidationVerdict(enum.Enum):
     BETTER = "the backbone fit predicts the validation levels better than the time-domain fit"
     WORSE = ("the backbone fit predicts the validation levels worse than the time-domain fit: the measured "
              "points are biased backbone estimates (sweep rate, damping, a jump past a fold); keep the time-domain fit")
+    UNCHANGED = "the backbone fit left the parameters where the time-domain fit put them"
     NOT_MEASURED = "no validation level on the backbone"
 
 
@@ -59,14 +60,17 @@ class BackboneFitConfig:
     lower the sum of squares by less than this fraction of it (the residual left is out of the
     parameters' reach);  halvings : step halvings per iteration at most;  n_samples : samples per
     period of the first-harmonic amplitude;  orbit_tol : the corrector's tolerance on ``|H| / |z0|``
-    and on the amplitude, relative (measured frequencies are known to 1e-4 at best)."""
+    and on the amplitude, relative (measured frequencies are known to 1e-4 at best);
+    max_relative_step : a step changes no parameter by more than this fraction of its current value
+    (the orbits of the last iterate stay good guesses, and a gap stays positive)."""
 
     max_iterations: int = 8
     step_rtol: float = 1e-6
     cost_rtol: float = 1e-6
-    halvings: int = 5
+    halvings: int = 3
     n_samples: int = 64
     orbit_tol: float = 1e-7
+    max_relative_step: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -137,6 +141,8 @@ class BackboneFit:
     @property
     def validation(self) -> ValidationVerdict:
         start, fitted = self.rms_hz("validation", False), self.rms_hz("validation", True)
+        if self.values == self.start:
+            return ValidationVerdict.UNCHANGED
         if start is None or fitted is None:
             return ValidationVerdict.NOT_MEASURED
         return ValidationVerdict.BETTER if fitted < start else ValidationVerdict.WORSE
@@ -274,6 +280,8 @@ def fit_backbone(
         step = np.linalg.lstsq(jacobian * scale, -residual, rcond=None)[0] * scale
         cost = float(residual @ residual)
         predicted = cost - float(np.sum((residual + jacobian @ step) ** 2))
+        reach = config.max_relative_step * np.where(values != 0.0, np.abs(values), scale)
+        step = step * min(1.0, float(np.min(reach / np.maximum(np.abs(step), 1e-300))))
         # the last step: it moves every parameter by less than step_rtol, or cannot lower the cost by more than cost_rtol
         last = predicted <= config.cost_rtol * cost or bool(np.all(np.abs(step) <= config.step_rtol * scale))
         accepted = False
@@ -308,10 +316,13 @@ def fit_backbone(
     if dof > 0:
         variance = float(residual @ residual) / dof
         std = np.sqrt(np.diag(variance * np.linalg.pinv(jacobian.T @ jacobian)))
-    try:
-        fitted_all, _, _ = evaluator([p.amplitude_m for p, _ in on_branch], [g for _, g in on_branch],
-                                     derivatives=False)
-        fitted_freqs = {id(p): float(f) for (p, _), f in zip(on_branch, fitted_all)}
-    except _FAILURES:
-        fitted_freqs = {id(p): float(f) for (p, _), f in zip(estimation, freqs)}
+    if np.array_equal(values, start):
+        fitted_freqs = dict(start_freqs)
+    else:
+        try:
+            fitted_all, _, _ = evaluator([p.amplitude_m for p, _ in on_branch], [g for _, g in on_branch],
+                                         derivatives=False)
+            fitted_freqs = {id(p): float(f) for (p, _), f in zip(on_branch, fitted_all)}
+        except _FAILURES:
+            fitted_freqs = {id(p): float(f) for (p, _), f in zip(estimation, freqs)}
     return finish(outcome, values, std, iteration, message, start_freqs, fitted_freqs)
