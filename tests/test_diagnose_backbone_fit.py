@@ -108,3 +108,10 @@ def test_the_predicted_first_order_shift_matches_the_reference_backbone_at_small
     assert 1e-3 < predicted < 1e-2
     # first order: the relative remainder is of the order of the shift itself
     assert abs(predicted / (freq / f0 - 1.0) - 1.0) < 2.0 * predicted
+
+
+@pytest.mark.parametrize("field, value", [("max_iterations", 0), ("halvings", -1), ("n_samples", 4),
+                                          ("orbit_tol", 0.0), ("max_relative_step", -0.5)])
+def test_bad_fit_options_name_the_option(field, value):
+    with pytest.raises(ValueError, match=field):
+        BackboneFitConfig(**{field: value})

@@ -72,6 +72,14 @@ class BackboneFitConfig:
     orbit_tol: float = 1e-7
     max_relative_step: float = 0.5
 
+    def __post_init__(self) -> None:
+        if self.max_iterations < 1 or self.halvings < 0 or self.n_samples < 8:
+            raise ValueError(f"need max_iterations >= 1, halvings >= 0, n_samples >= 8; got {self.max_iterations}, "
+                             f"{self.halvings}, {self.n_samples}")
+        if not min(self.step_rtol, self.cost_rtol, self.orbit_tol, self.max_relative_step) > 0:
+            raise ValueError(f"step_rtol, cost_rtol, orbit_tol and max_relative_step must be > 0, got {self.step_rtol}, "
+                             f"{self.cost_rtol}, {self.orbit_tol}, {self.max_relative_step}")
+
 
 @dataclass(frozen=True)
 class FitVariable:
