@@ -64,7 +64,14 @@ class FirstHarmonicAmplitude:
         self.n_samples = n_samples
         angles = 2.0 * math.pi * torch.arange(n_samples, dtype=torch.float64) / n_samples
         self._cos, self._sin = torch.cos(angles), torch.sin(angles)
+        self._fractions = [k / n_samples for k in range(1, n_samples + 1)]
         self.steps: int | None = None
+
+    def _first_harmonic(self, samples: torch.Tensor, n: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Real and imaginary sums of ``d_k e^{-2 pi i k / N}`` and their modulus, from states ``(N, 2n)``."""
+        deformation = samples[:, :n] @ self.direction
+        real, imaginary = deformation @ self._cos, deformation @ self._sin
+        return real, imaginary, torch.sqrt(real * real + imaginary * imaginary)
 
     def _steps(self, model: StructuralModel, z0: torch.Tensor, period: float) -> int:
         if self.steps is None:
@@ -75,9 +82,7 @@ class FirstHarmonicAmplitude:
         """``A`` as a 0-d tensor whose graph reaches ``z0``, ``period`` and the model's parameters."""
         steps = self._steps(model, z0, float(period.detach()))
         states = dopri8_samples(parameter_field(model), z0, period, self.n_samples, steps // self.n_samples)
-        deformation = states[:, : model.n_dofs] @ self.direction
-        real, imaginary = deformation @ self._cos, deformation @ self._sin
-        return 2.0 * torch.sqrt(real * real + imaginary * imaginary) / self.n_samples
+        return 2.0 * self._first_harmonic(states, model.n_dofs)[2] / self.n_samples
 
     def gradients(self, model: StructuralModel, z0: torch.Tensor, period: float,
                   parameters: Sequence[torch.Tensor] = ()) -> tuple[float, torch.Tensor, list[torch.Tensor]]:
@@ -85,7 +90,7 @@ class FirstHarmonicAmplitude:
         located = element_attributes(model, parameters)
         if located is not None:
             sampled = FixedStepDopri8Integrator(steps=self._steps(model, z0, period)).sampled_tangents(
-                model, z0.detach(), period, [k / self.n_samples for k in range(1, self.n_samples + 1)], located)
+                model, z0.detach(), period, self._fractions, located)
             if sampled is not None:
                 return self._from_tangents(model, z0.detach(), period, *sampled)
         with torch.enable_grad():
@@ -105,9 +110,7 @@ class FirstHarmonicAmplitude:
         n, size, count = model.n_dofs, z0.shape[0], self.n_samples
         samples = torch.cat([z0.unsqueeze(0), states[:-1]])
         rows = torch.cat([torch.eye(tangents.shape[1], size, dtype=z0.dtype).unsqueeze(0), tangents[:-1]])
-        deformation = samples[:, :n] @ self.direction
-        real, imaginary = deformation @ self._cos, deformation @ self._sin
-        modulus = torch.sqrt(real * real + imaginary * imaginary)
+        real, imaginary, modulus = self._first_harmonic(samples, n)
         weights = 2.0 * (real * self._cos + imaginary * self._sin) / (count * modulus)  # dA / dd_k
         rates = torch.einsum("k,kij,j->i", weights, rows[:, :, :n], self.direction)
         # the samples sit at t_k = k T / N: dz(t_k)/dT = (k / N) g(z(t_k))
@@ -126,11 +129,10 @@ class FirstHarmonicAmplitude:
 
     def value(self, model: StructuralModel, z0: torch.Tensor, period: float) -> float:
         """``A`` [m] alone (the same map, no tangents and no graph)."""
-        fractions = [k / self.n_samples for k in range(1, self.n_samples + 1)]
         states = FixedStepDopri8Integrator(steps=self._steps(model, z0, period)).propagate(
-            model, z0.detach(), period, fractions=fractions).states
-        deformation = torch.cat([z0.detach().unsqueeze(0), states[:-1]])[:, : model.n_dofs] @ self.direction
-        return float(2.0 * torch.hypot(deformation @ self._cos, deformation @ self._sin) / self.n_samples)
+            model, z0.detach(), period, fractions=self._fractions).states
+        samples = torch.cat([z0.detach().unsqueeze(0), states[:-1]])
+        return float(2.0 * self._first_harmonic(samples, model.n_dofs)[2] / self.n_samples)
 
 
 @dataclass(frozen=True)

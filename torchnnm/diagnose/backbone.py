@@ -272,11 +272,7 @@ def predicted_shift(model: StructuralModel, elements: Sequence[AbstractElement],
     for element in elements:
         if not isinstance(element, ConnectionElement):
             continue
-        b = np.zeros(model.n_dofs)
-        b[element.dofs[0]] = 1.0
-        if len(element.dofs) == 2:
-            b[element.dofs[1]] = -1.0
-        share = float(b @ phi)
+        share = float(element.localisation.numpy() @ phi)
         values = describing_function(element, np.array([amplitude * abs(share) / coupling, 0.0]), omega)
         change += float(values[0].real - values[1].real) * share * share
     return abs(change) / (2.0 * omega * omega)
