@@ -45,6 +45,10 @@ HISTORY_OVERSAMPLING = 8
 """A hysteretic law runs on the motion interpolated to 8x the samples: at 7 samples per period (a
 30 Hz mode at 200 Hz) the sampled peaks miss the true ones by up to 10 %; at 8x, by 0.15 %."""
 MAX_NEWTON = 15  # beyond this the caller is better served by time stepping (stick-slip at high slopes)
+INNER_MAX = 0.1
+"""Loosest relative tolerance of a Newton step's GMRES solve. The forcing term follows Eisenstat and
+Walker's second choice, ``0.9 (|r_k| / |r_k-1|)^2``, and is never tighter than the step that reaches
+``NEWTON_TOLERANCE`` needs: far from the solution an exact step is wasted work."""
 
 
 class NotConverged(RuntimeError):
@@ -85,6 +89,8 @@ class _Transfer:
 
 def _transfer(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray, n_samples: int, sample_rate: float,
               band: tuple[float, float]) -> _Transfer:
+    """The transfer functions, padded to cover the decay of the modes in and near ``band`` [Hz] (the
+    excited band: the modes the force drives)."""
     eigenvalues, shapes = scipy.linalg.eigh(stiffness, mass)
     omega_modes = np.sqrt(np.clip(eigenvalues, 0.0, None))
     modal_damping = shapes.T @ damping @ shapes
@@ -113,23 +119,41 @@ class LocalisedSimulator:
     model : linear part ``M, C, K`` and its own connection elements
     runs : the runs to simulate (their ``excitation`` drives the model; ``channels`` are read out)
     band : analysis band [Hz] the channels are limited to, like the measurement
+    padding_band : the excited band [Hz] whose modes' decay sets the padding (default ``band``)
     """
 
     def __init__(self, model: StructuralModel, runs: Sequence[MeasuredRun], band: tuple[float, float],
-                 initial_states: Sequence[np.ndarray] | None = None) -> None:
+                 initial_states: Sequence[np.ndarray] | None = None, *,
+                 padding_band: tuple[float, float] | None = None) -> None:
         self.model, self.runs, self.band = model, list(runs), band
+        self.padding_band = band if padding_band is None else padding_band
         self.initial_states = None if initial_states is None else [np.asarray(z) for z in initial_states]
         self._cache: dict[tuple, _Transfer] = {}
-        self._motions: dict[tuple, np.ndarray] = {}  # last converged connection motion per run and connection set
+        self._prepared: dict[tuple, _PreparedRun] = {}
+        # The last converged motion (T, 2) [m, m/s] of each connection, per run: the Newton start of
+        # every later solve with a law there (a fit's next evaluation, another candidate, another band).
+        self._motions: dict[tuple[int, tuple], np.ndarray] = {}
 
-    def _get_transfer(self, stiffness: np.ndarray, damping: np.ndarray, run: MeasuredRun) -> _Transfer:
+    def _get_transfer(self, stiffness: np.ndarray, damping: np.ndarray, run: MeasuredRun) -> tuple[tuple, _Transfer]:
         key = (stiffness.tobytes(), damping.tobytes(), run.n_samples, run.sample_rate)
         if key not in self._cache:
             if len(self._cache) > 8:
                 self._cache.clear()
+                self._prepared.clear()
             self._cache[key] = _transfer(self.model.mass.detach().numpy(), stiffness, damping, run.n_samples,
-                                         run.sample_rate, self.band)
-        return self._cache[key]
+                                         run.sample_rate, self.padding_band)
+        return key, self._cache[key]
+
+    def _get_prepared(self, key: tuple, index: int, transfer: _Transfer, localisation: np.ndarray | None
+                      ) -> _PreparedRun:
+        """The linear part's response of run ``index`` (cached: a fit changes only the laws' parameters)."""
+        full_key = (key, index, None if localisation is None else localisation.tobytes())
+        if full_key not in self._prepared:
+            if len(self._prepared) > 4 * max(1, len(self.runs)):
+                self._prepared.clear()
+            z0 = None if self.initial_states is None else self.initial_states[index]
+            self._prepared[full_key] = _prepare_run(transfer, self.runs[index], self.model, localisation, z0)
+        return self._prepared[full_key]
 
     def simulate(self, elements: Sequence[AbstractElement] = ()) -> list[np.ndarray]:
         """Band-limited responses ``(n_channels, T)`` per run, with ``elements`` added to the model.
@@ -143,17 +167,33 @@ class LocalisedSimulator:
         stiffness, damping = _linear_part(self.model, elements)
         nonlinear = [e for e in list(self.model.elements) + list(elements)
                      if isinstance(e, ConnectionElement) and not isinstance(e, LinearSpring)]
+        localisation = np.stack([e.localisation.numpy() for e in nonlinear], axis=1) if nonlinear else None
         out = []
-        signature = tuple(e.dofs for e in nonlinear)
         for index, run in enumerate(self.runs):
-            transfer = self._get_transfer(stiffness, damping, run)
-            start = self._motions.get((index, signature))
-            z0 = None if self.initial_states is None else self.initial_states[index]
-            signal, motion = _simulate_run(transfer, run, nonlinear, self.model, self.band, start, z0)
+            key, transfer = self._get_transfer(stiffness, damping, run)
+            prepared = self._get_prepared(key, index, transfer, localisation)
+            start = self._start(index, nonlinear, run.n_samples)
+            signal, motion = _simulate_prepared(prepared, nonlinear, transfer.n_fft, run, self.band, start)
             if motion is not None:
-                self._motions[(index, signature)] = motion
+                k = len(nonlinear)
+                for j, element in enumerate(nonlinear):
+                    self._motions[(index, tuple(element.dofs))] = motion[:, [j, k + j]]
             out.append(signal)
         return out
+
+    def _start(self, index: int, elements: Sequence[ConnectionElement], n_samples: int) -> np.ndarray | None:
+        """Newton start (T, 2k) from the connections' last motions; ``None`` where one has none yet."""
+        known = [self._motions.get((index, tuple(e.dofs))) for e in elements]
+        if not known or any(m is None or m.shape[0] != n_samples for m in known):
+            return None
+        return np.concatenate([np.stack([m[:, 0] for m in known], axis=1),
+                               np.stack([m[:, 1] for m in known], axis=1)], axis=1)
+
+    def share_motions(self, other: LocalisedSimulator) -> None:
+        """Start from (and update) ``other``'s connection motions, where both simulate the same runs
+        (the same records on another analysis band: the motion does not depend on the band)."""
+        if [(r.name, r.n_samples) for r in self.runs] == [(r.name, r.n_samples) for r in other.runs]:
+            self._motions = other._motions
 
 
 def _readout(transfer: _Transfer, model: StructuralModel, run: MeasuredRun) -> np.ndarray:
@@ -214,10 +254,29 @@ def _law(elements: Sequence[ConnectionElement], d: np.ndarray, v: np.ndarray) ->
     return _Linearisation(forces, slope_d, slope_v, tangents, mean_slopes)
 
 
-def _simulate_run(transfer: _Transfer, run: MeasuredRun, elements: Sequence[ConnectionElement],
-                  model: StructuralModel, band: tuple[float, float],
-                  start: np.ndarray | None, z0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
-    """Band-limited channels (C, T) and the connection motion (T, 2k) (``None`` without elements).
+@dataclass(frozen=True)
+class _PreparedRun:
+    """What the linear part gives for one run and one set of connections, whatever their laws.
+
+    linear_channels : (C, F) spectra of the channels' linear response from rest to the recorded force
+    free_signal : (C, T) the channels' free response from the initial state, ``None`` from rest
+    readout_b : (F, C, k) channel response per unit connection force; ``None`` without connections
+    gd, gv : (F, k, k) connection receptance and mobility
+    d_lin, v_lin : (T, k) connection deformation and rate of the linear structure (free response included)
+    """
+
+    linear_channels: np.ndarray
+    free_signal: np.ndarray | None
+    readout_b: np.ndarray | None = None
+    gd: np.ndarray | None = None
+    gv: np.ndarray | None = None
+    d_lin: np.ndarray | None = None
+    v_lin: np.ndarray | None = None
+
+
+def _prepare_run(transfer: _Transfer, run: MeasuredRun, model: StructuralModel, b: np.ndarray | None,
+                 z0: np.ndarray | None) -> _PreparedRun:
+    """The linear part's response of ``run`` and, for the connections ``b`` (n, k), their transfer.
 
     z0 : (2n,) initial state ``[x0; v0]`` [m, m/s]; its free response (exact, modal) is added to the
     linear response from rest, which the convolutions give.
@@ -227,25 +286,36 @@ def _simulate_run(transfer: _Transfer, run: MeasuredRun, elements: Sequence[Conn
     readout = _readout(transfer, model, run)  # (F, C, m)
     modal_force = np.fft.rfft(run.excitation @ transfer.shapes, n=n_fft, axis=0)  # (F, m)
     channels = (readout @ modal_force[..., None])[..., 0].T  # (C, F)
-    motion = None
-    if elements:
-        b = np.stack([e.localisation.numpy() for e in elements], axis=1)  # (n, k)
-        modal_b = transfer.shapes.T @ b  # (m, k)
-        receptance = transfer.inverse_dynamic @ modal_b  # (F, m, k)
-        gd = modal_b.T[None] @ receptance  # (F, k, k) connection receptance
-        gv = 1j * transfer.omega[:, None, None] * gd
-        lin = (modal_b.T[None] @ (transfer.inverse_dynamic @ modal_force[..., None]))[..., 0]  # (F, k)
-        d_lin = np.fft.irfft(lin, n=n_fft, axis=0)[:T]
-        v_lin = np.fft.irfft(1j * transfer.omega[:, None] * lin, n=n_fft, axis=0)[:T]
-        if free is not None:
-            d_lin, v_lin = d_lin + free[0] @ modal_b, v_lin + free[1] @ modal_b
-        u, motion = _solve_with_homotopy(elements, d_lin, v_lin, gd, gv, n_fft, run.name, start)
-        u_spectrum = np.fft.rfft(u, n=n_fft, axis=0)  # (F, k)
-        channels = channels - (readout @ (modal_b[None] @ u_spectrum[..., None]))[..., 0].T
-    signal = np.fft.irfft(channels, n=n_fft, axis=-1)[:, :T]
+    free_signal = None
     if free is not None:
         rows = np.stack([transfer.shapes[model.dof_index(c.label)] for c in run.channels])  # (C, m)
-        signal = signal + np.stack([rows[i] @ free[_DERIVATIVE[c.quantity]].T for i, c in enumerate(run.channels)])
+        free_signal = np.stack([rows[i] @ free[_DERIVATIVE[c.quantity]].T for i, c in enumerate(run.channels)])
+    if b is None:
+        return _PreparedRun(channels, free_signal)
+    modal_b = transfer.shapes.T @ b  # (m, k)
+    receptance = transfer.inverse_dynamic @ modal_b  # (F, m, k)
+    gd = modal_b.T[None] @ receptance  # (F, k, k) connection receptance
+    gv = 1j * transfer.omega[:, None, None] * gd
+    lin = (modal_b.T[None] @ (transfer.inverse_dynamic @ modal_force[..., None]))[..., 0]  # (F, k)
+    d_lin = np.fft.irfft(lin, n=n_fft, axis=0)[:T]
+    v_lin = np.fft.irfft(1j * transfer.omega[:, None] * lin, n=n_fft, axis=0)[:T]
+    if free is not None:
+        d_lin, v_lin = d_lin + free[0] @ modal_b, v_lin + free[1] @ modal_b
+    return _PreparedRun(channels, free_signal, readout @ modal_b[None], gd, gv, d_lin, v_lin)
+
+
+def _simulate_prepared(prepared: _PreparedRun, elements: Sequence[ConnectionElement], n_fft: int, run: MeasuredRun,
+                       band: tuple[float, float], start: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
+    """Band-limited channels (C, T) and the connection motion (T, 2k) (``None`` without elements)."""
+    channels, motion = prepared.linear_channels, None
+    if elements:
+        u, motion = _solve_with_homotopy(elements, prepared.d_lin, prepared.v_lin, prepared.gd, prepared.gv, n_fft,
+                                         run.name, start)
+        u_spectrum = np.fft.rfft(u, n=n_fft, axis=0)  # (F, k)
+        channels = channels - (prepared.readout_b @ u_spectrum[..., None])[..., 0].T
+    signal = np.fft.irfft(channels, n=n_fft, axis=-1)[:, :run.n_samples]
+    if prepared.free_signal is not None:
+        signal = signal + prepared.free_signal
     return band_limit(signal, run.sample_rate, band), motion
 
 
@@ -309,6 +379,7 @@ def _solve_forces(elements: Sequence[ConnectionElement], d_lin: np.ndarray, v_li
 
     residual, laws = residual_of(y)
     scale = max(float(np.linalg.norm(linear)), 1e-300)
+    target = NEWTON_TOLERANCE * scale
     history: list[float] = []
     for iteration in range(MAX_NEWTON):
         norm = float(np.linalg.norm(residual))
@@ -318,8 +389,10 @@ def _solve_forces(elements: Sequence[ConnectionElement], d_lin: np.ndarray, v_li
                                "iterations)")
         if not np.isfinite(norm):
             raise NotConverged(f"{name}: the connection motion is not finite at Newton iteration {iteration}")
-        if norm <= NEWTON_TOLERANCE * scale:
+        if norm <= target:
             return laws.force, y
+        forcing = INNER_MAX if len(history) == 1 else min(INNER_MAX, 0.9 * (norm / history[-2]) ** 2)
+        forcing = min(INNER_MAX, max(forcing, 0.5 * target / norm))
         inverse = np.linalg.inv(eye + kernel @ laws.mean_slopes[None])
 
         def jacobian(w: np.ndarray, laws: _Linearisation = laws) -> np.ndarray:
@@ -332,7 +405,7 @@ def _solve_forces(elements: Sequence[ConnectionElement], d_lin: np.ndarray, v_li
         size = T * 2 * k
         operator = scipy.sparse.linalg.LinearOperator((size, size), matvec=jacobian, dtype=float)
         preconditioner = scipy.sparse.linalg.LinearOperator((size, size), matvec=precondition, dtype=float)
-        step, _ = scipy.sparse.linalg.gmres(operator, -residual.reshape(-1), M=preconditioner, rtol=1e-6,
+        step, _ = scipy.sparse.linalg.gmres(operator, -residual.reshape(-1), M=preconditioner, rtol=forcing,
                                             restart=40, maxiter=2)
         step = step.reshape(T, 2 * k)
         for _ in range(16):  # backtracking on the residual norm

@@ -43,12 +43,20 @@ class SimulationConfig:
     substeps : RK4 steps per sample interval
     transient : seconds at the start of each run left out of the gap (initial-state mismatch)
     initial_state : ``"rest"``, ``"measured"`` or ``"fitted"`` (module docstring)
+    excited_band : the band the force excites [Hz], where it differs from ``band`` (lines above it
+        that carry only nonlinear harmonics): its modes' decay sets the frequency-domain solver's
+        padding, so a simulation on such lines is that of the excited band, read out elsewhere
     """
 
     band: tuple[float, float]
     substeps: int = 2
     transient: float = 0.0
     initial_state: str = "rest"
+    excited_band: tuple[float, float] | None = None
+
+    @property
+    def padding_band(self) -> tuple[float, float]:
+        return self.band if self.excited_band is None else self.excited_band
 
     def __post_init__(self) -> None:
         if not 0 <= self.band[0] < self.band[1]:
@@ -210,16 +218,20 @@ class Simulator:
         raises :class:`~torchnnm.diagnose.localised.NotConverged` (the fits: a candidate whose
         response has no solution there, a softening spring that lets the structure escape, is a bad
         candidate, and a time-stepping retry would cost 10-100 times more)
+    motions_of : a simulator of the same runs (on another band) whose converged connection motions
+        start the Newton solves here
     """
 
     def __init__(self, model: StructuralModel, runs: Sequence[MeasuredRun], config: SimulationConfig, *,
-                 fallback: bool = True) -> None:
+                 fallback: bool = True, motions_of: Simulator | None = None) -> None:
         self.model, self.runs, self.config, self.fallback = model, list(runs), config, fallback
         initial = None
         if config.initial_state == "measured":
             shapes = near_band_shapes(model, config.band)
             initial = [measured_initial_state(run, shapes) for run in runs]
-        self.localised = LocalisedSimulator(model, runs, config.band, initial)
+        self.localised = LocalisedSimulator(model, runs, config.band, initial, padding_band=config.padding_band)
+        if motions_of is not None and motions_of.localised is not None:
+            self.localised.share_motions(motions_of.localised)
         # The nominal model's near-band modes: a candidate changes them little, and one basis keeps
         # the fits comparable.
         self.free_bases = ([free_response_basis(model, run, config.band) for run in runs]
