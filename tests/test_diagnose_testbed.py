@@ -195,7 +195,7 @@ def test_diagnose_meets_the_goals_on_the_testbed(testbed: dict[str, Path], tmp_p
         if key in report["effect"]["parameters"]:
             estimate, sigma = report["effect"]["parameters"][key], report["effect"]["uncertainty"][key]
             assert abs(estimate - value) <= 2.0 * sigma + 0.05 * abs(value)
-    # The second-harmonic test is made, or the report says why not.
+    # The second-harmonic test is made, screened out, or the report says why not.
     from torchnnm.diagnose.even_term import EvenTermSkipped
 
     expected = {"none": EvenTermSkipped.NO_CONNECTION_EFFECT, "none_linear_errors": EvenTermSkipped.NO_CONNECTION_EFFECT,
@@ -203,6 +203,10 @@ def test_diagnose_meets_the_goals_on_the_testbed(testbed: dict[str, Path], tmp_p
                 "stepped_cubic": EvenTermSkipped.NO_TIME_HISTORY}.get(name)
     if expected is not None:
         assert report["even_term_test"] == expected.as_dict()
-    elif name in ("cubic", "quadratic"):
+    elif name == "quadratic":
         assert report["even_term_test"]["status"] == "made"
-        assert report["even_term_test"]["significant"] == (name == "quadratic")
+        assert report["even_term_test"]["significant"]
+    elif name == "cubic":  # a symmetric law: no second harmonic for k2 to fit, the screen spares the fits
+        assert report["even_term_test"]["status"] == "screened"
+        assert report["even_term_test"]["t_linearised"] < report["even_term_test"]["screen_threshold_t"] or \
+            report["even_term_test"]["explained_share_linearised"] < report["even_term_test"]["screen_threshold_explained"]

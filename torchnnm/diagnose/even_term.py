@@ -21,6 +21,13 @@ band's top), and the named effect is evaluated on the same lines. The quadratic 
 - it removes at least ``MIN_EXPLAINED`` of the residual power there: a harmonic a spectrum shows;
 - and ``k2 d^2 + k3 d^3`` costs less than the named effect on both sets of lines together.
 
+The test's fits cost some 30 simulations of the estimation runs. They are made only where a
+linearised screen finds a second harmonic to explain: ``k2 d^2`` added to the named effect at a
+probe coefficient (two simulations on the harmonic lines; the second harmonic is linear in ``k2`` to
+first order), fitted by linear least squares on the lines, must reach half of each bar above
+(``SCREEN_SHARE``). A symmetric joint leaves the lines with its own odd harmonics and noise, which
+``k2`` cannot fit; an asymmetric one puts its second harmonic there, which the column fits.
+
 The fits weigh each channel's rows on the harmonic lines as its rows in the band (by the band's
 measured norm): one output error over band and lines, which identifies ``k2`` from the second
 harmonic and ``k3`` from the band. A significant test names that fit, refined to the workflow's
@@ -64,6 +71,9 @@ BAND_MARGIN = 1.02
 MIN_WIDTH = 1.2
 """A harmonic band narrower than this ratio of its edges (Nyquist close to the band) is not tested."""
 NYQUIST_SHARE = 0.9
+SCREEN_SHARE = 0.5
+"""Share of ``EVEN_TERM_T`` and of ``MIN_EXPLAINED`` the linearised screen must reach before the fits
+are made (a margin for the linearisation: it may only spare the fits where the test cannot pass)."""
 
 
 class EvenTermSkipped(enum.Enum):
@@ -143,6 +153,51 @@ class EvenTermCheck:
                 "harmonic_gap_with_even_term": self.gap_even, "significant": self.significant}
 
 
+@dataclass(frozen=True)
+class EvenTermScreen:
+    """The linearised screen at one connection, where it spared the test's fits (module docstring).
+
+    band_hz : the harmonic lines [Hz]
+    k2 : the least-squares ``k2`` [N/m^2] added to the named effect, from the probe's column
+    t : how many standard errors the named effect alone costs more on the lines than with that ``k2``
+    explained : share of the named effect's residual power on the lines that ``k2`` removes [-]
+    """
+
+    band_hz: tuple[float, float]
+    k2: float
+    t: float
+    explained: float
+
+    def summary(self) -> str:
+        return (f"k2 d^2 added to the named effect would be {self.t:.1f} standard errors better on the unexcited "
+                f"lines {self.band_hz[0]:.3g}-{self.band_hz[1]:.3g} Hz and remove {100 * self.explained:.1f} % of "
+                f"their residual power (the fits are made from {SCREEN_SHARE * EVEN_TERM_T:g} and "
+                f"{100 * SCREEN_SHARE * MIN_EXPLAINED:g} %): no second harmonic to explain")
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"status": "screened", "band_hz": list(self.band_hz), "k2_linearised": self.k2,
+                "t_linearised": self.t, "explained_share_linearised": self.explained,
+                "screen_threshold_t": SCREEN_SHARE * EVEN_TERM_T,
+                "screen_threshold_explained": SCREEN_SHARE * MIN_EXPLAINED, "significant": False}
+
+
+def screen_lines(band: tuple[float, float], named_lines: np.ndarray, probed_lines: np.ndarray, probe: float,
+                 segments: np.ndarray) -> EvenTermScreen:
+    """The linearised screen from the harmonic lines' residual rows of the named effect alone
+    (``named_lines``) and with ``k2 = probe`` [N/m^2] added (``probed_lines``), on ``segments``."""
+    column = (probed_lines - named_lines) / probe
+    norm = float(column @ column)
+    k2 = -float(column @ named_lines) / norm if norm > 0.0 else 0.0
+    predicted = named_lines + k2 * column
+    power = float(named_lines @ named_lines)
+    explained = 1.0 - float(predicted @ predicted) / power if power > 0.0 else 0.0
+    return EvenTermScreen(band, k2, paired_t(named_lines, predicted, segments), explained)
+
+
+def _screen_passes(screen: EvenTermScreen) -> bool:
+    return screen.t >= SCREEN_SHARE * EVEN_TERM_T and screen.explained >= SCREEN_SHARE * MIN_EXPLAINED
+
+
 def _deformation_scale(model: StructuralModel, runs: Sequence[MeasuredRun], location: Location) -> float | None:
     """Largest measured deformation [m] of the location's first connection, ``None`` without states."""
     scales = [float(np.abs(location.deformation(model, run.states[0])).max()) for run in runs
@@ -182,7 +237,8 @@ def check_even_term(
     *,
     max_iterations: int,
     final_iterations: int,
-) -> EvenTermCheck | EvenTermSkipped:
+    motions_of: Simulator | None = None,
+) -> EvenTermCheck | EvenTermScreen | EvenTermSkipped:
     """The second-harmonic test at ``location`` for the ``named`` effect's elements (module docstring).
 
     main_runs : the time-history estimation runs on the analysis band (their states give the
@@ -191,7 +247,10 @@ def check_even_term(
         (the fits' residual), with its ``main_segments`` and ``main_pairs`` (run, channel) pairs
     max_iterations : Levenberg-Marquardt iterations of the test's fits; ``final_iterations`` those of
         the even fit's refinement when the test is significant (the check's ``fit`` is then that one)
-    Returns why, where the test cannot be made (:class:`EvenTermSkipped`).
+    motions_of : the estimation runs' simulator on the band, whose converged motions start the
+        solves on the harmonic lines
+    Returns why, where the test cannot be made (:class:`EvenTermSkipped`), and the screen where it
+    spared the fits (:class:`EvenTermScreen`).
     """
     rates = [run.data.sample_rate for run in campaign.runs if isinstance(run.data, TimeHistory)]
     if not rates:
@@ -199,12 +258,13 @@ def check_even_term(
     band = harmonic_band(config.band, min(rates))
     if band is None:
         return EvenTermSkipped.NO_HARMONIC_LINES
-    harmonic_config = SimulationConfig(band, config.substeps, config.transient, config.initial_state)
+    harmonic_config = SimulationConfig(band, config.substeps, config.transient, config.initial_state,
+                                       excited_band=config.padding_band)
     runs = [r for r in prepare_runs(model, campaign, band)[0] if r.use == "estimation"]
     scale = _deformation_scale(model, main_runs, location)
     if not runs or not scale:
         return EvenTermSkipped.NO_DEFORMATION
-    simulator = Simulator(model, runs, harmonic_config, fallback=False)
+    simulator = Simulator(model, runs, harmonic_config, fallback=False, motions_of=motions_of)
     harmonic_segments = residual_segments(runs, harmonic_config, int(main_segments.max()) + 1)
     segments = np.concatenate([main_segments, harmonic_segments])
     n_harmonic = harmonic_segments.size
@@ -240,7 +300,16 @@ def check_even_term(
     force = 0.01 * _connection_stiffness(model, location)
     probes = np.array([force / scale, force / scale**2])  # coefficients making 1 % of the linear force
     try:
-        named_residual = stacked_of(list(named))
+        named_lines = weighted_residuals(simulator(list(named)), runs, harmonic_config).numpy()
+        probed = list(named) + polynomial_elements(model, location, float(probes[0]), 0.0)
+        probed_lines = weighted_residuals(simulator(probed), runs, harmonic_config).numpy()
+    except (NotConverged, ElementSpecError):
+        return EvenTermSkipped.NOT_CONVERGED
+    screen = screen_lines(band, named_lines, probed_lines, float(probes[0]), harmonic_segments)
+    if not _screen_passes(screen):
+        return screen
+    try:
+        named_residual = np.concatenate([main_residual(list(named)), weight * named_lines])
         rest = polynomial(np.zeros(2))
         columns = [(polynomial(probes * (np.arange(2) == k)) - rest) / probes[k] for k in range(2)]
         even, cubic = fit_from_rest([0, 1], rest, columns), fit_from_rest([1], rest, columns)

@@ -192,6 +192,12 @@ def write_report(
     even = report.get("even_term_test")
     if even is not None and even.get("status") == "skipped":
         lines += ["", f"Second-harmonic test not made: {even['reason']}."]
+    elif even is not None and even.get("status") == "screened":
+        lines += ["", f"Second-harmonic test screened out on the unexcited lines {even['band_hz'][0]:.3g}-"
+                      f"{even['band_hz'][1]:.3g} Hz: k2 d^2 added to the named effect (linearised) would be "
+                      f"{even['t_linearised']:.1f} standard errors better there and remove "
+                      f"{100 * even['explained_share_linearised']:.1f} % of the residual power (the fits are made "
+                      f"from {even['screen_threshold_t']:g} and {100 * even['screen_threshold_explained']:g} %)."]
     elif even is not None:
         lines += ["", f"Second-harmonic test on the unexcited lines {even['band_hz'][0]:.3g}-{even['band_hz'][1]:.3g} Hz "
                       f"(gap there: named effect {even['harmonic_gap_named']:.3f}, cubic "

@@ -367,7 +367,7 @@ def diagnose(
     ties: list[FittedCandidate] = []
     final = None
     even: even_term.EvenTermCheck | None = None
-    even_skipped = even_term.EvenTermSkipped.NO_CONNECTION_EFFECT
+    even_not_made: even_term.EvenTermSkipped | even_term.EvenTermScreen = even_term.EvenTermSkipped.NO_CONNECTION_EFFECT
     calibration_note = ""
     if at_noise:
         decision = (f"the nominal model reproduces every run to within {NONE_FACTOR:g} x its noise floor: "
@@ -444,16 +444,20 @@ def diagnose(
             effect, tables, stiffness_changes, damping_changes = _effect_entry(working, choice, final.values, final.sigma)
             even_note = ""
             if choice.hypothesis.location is not None and not estimation:
-                even_skipped = even_term.EvenTermSkipped.NO_TIME_HISTORY
+                even_not_made = even_term.EvenTermSkipped.NO_TIME_HISTORY
             if choice.hypothesis.location is not None and estimation:
                 location = choice.hypothesis.location
                 tested = even_term.check_even_term(working, campaign, location, added, estimation, residual_of,
                                                    residual_of.segments, residual_of.n_pairs, sim_config,
                                                    max_iterations=config.shortlist_iterations,
-                                                   final_iterations=config.max_iterations)
+                                                   final_iterations=config.max_iterations,
+                                                   motions_of=residual_of.simulator)
                 if isinstance(tested, even_term.EvenTermSkipped):
-                    even_skipped = tested
+                    even_not_made = tested
                     say("name", f"second-harmonic test skipped: {tested.value}")
+                elif isinstance(tested, even_term.EvenTermScreen):
+                    even_not_made = tested
+                    say("name", f"second-harmonic test screened out: {tested.summary()}")
                 else:
                     even = tested
                 if even is not None:
@@ -549,7 +553,7 @@ def diagnose(
                                                    + ("; the calibrated model is the update" if working is not model
                                                       else ""))},
         "decision": decision,
-        "even_term_test": even_skipped.as_dict() if even is None else {"status": "made", **even.as_dict()},
+        "even_term_test": even_not_made.as_dict() if even is None else {"status": "made", **even.as_dict()},
         "split": split,
         "skipped_runs": skipped,
         "analysis_band_hz": list(sim_config.band),
