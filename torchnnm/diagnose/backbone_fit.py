@@ -56,7 +56,9 @@ class ValidationVerdict(enum.Enum):
 @dataclass(frozen=True)
 class BackboneFitConfig:
     """max_iterations : Gauss-Newton iterations at most;  step_rtol : converged when every
-    parameter moves by less than this, relative;  cost_rtol : converged when the full step would
+    parameter moves by less than this, relative;  step_sigmas : converged when every parameter
+    moves by less than this many of its standard errors (what is left is below what the points
+    can tell);  cost_rtol : converged when the full step would
     lower the sum of squares by less than this fraction of it (the residual left is out of the
     parameters' reach);  halvings : step halvings per iteration at most;  n_samples : samples per
     period of the first-harmonic amplitude;  orbit_tol : the corrector's tolerance on ``|H| / |z0|``
@@ -66,6 +68,7 @@ class BackboneFitConfig:
 
     max_iterations: int = 8
     step_rtol: float = 1e-6
+    step_sigmas: float = 0.1
     cost_rtol: float = 1e-6
     halvings: int = 3
     n_samples: int = 64
@@ -76,9 +79,10 @@ class BackboneFitConfig:
         if self.max_iterations < 1 or self.halvings < 0 or self.n_samples < 8:
             raise ValueError(f"need max_iterations >= 1, halvings >= 0, n_samples >= 8; got {self.max_iterations}, "
                              f"{self.halvings}, {self.n_samples}")
-        if not min(self.step_rtol, self.cost_rtol, self.orbit_tol, self.max_relative_step) > 0:
-            raise ValueError(f"step_rtol, cost_rtol, orbit_tol and max_relative_step must be > 0, got {self.step_rtol}, "
-                             f"{self.cost_rtol}, {self.orbit_tol}, {self.max_relative_step}")
+        if not min(self.step_rtol, self.step_sigmas, self.cost_rtol, self.orbit_tol, self.max_relative_step) > 0:
+            raise ValueError(f"step_rtol, step_sigmas, cost_rtol, orbit_tol and max_relative_step must be > 0, got "
+                             f"{self.step_rtol}, {self.step_sigmas}, {self.cost_rtol}, {self.orbit_tol}, "
+                             f"{self.max_relative_step}")
 
 
 @dataclass(frozen=True)
@@ -240,6 +244,15 @@ class _Evaluator:
         return np.array(freqs), (np.array(rows) if derivatives else None), orbits
 
 
+def _standard_errors(jacobian: np.ndarray, residual: np.ndarray, dof: int) -> np.ndarray | None:
+    """Standard errors of the parameters [their units] from the residual's variance, ``None`` without
+    degrees of freedom."""
+    if dof <= 0:
+        return None
+    variance = float(residual @ residual) / dof
+    return np.sqrt(np.diag(variance * np.linalg.pinv(jacobian.T @ jacobian)))
+
+
 def fit_backbone(
     model: StructuralModel, elements: Sequence[int], points: Sequence[MeasuredPoint], direction: np.ndarray,
     branch: tuple[np.ndarray, Sequence[tuple[torch.Tensor, float]]], *, phase_dof: int,
@@ -290,8 +303,11 @@ def fit_backbone(
         predicted = cost - float(np.sum((residual + jacobian @ step) ** 2))
         reach = config.max_relative_step * np.where(values != 0.0, np.abs(values), scale)
         step = step * min(1.0, float(np.min(reach / np.maximum(np.abs(step), 1e-300))))
-        # the last step: it moves every parameter by less than step_rtol, or cannot lower the cost by more than cost_rtol
-        last = predicted <= config.cost_rtol * cost or bool(np.all(np.abs(step) <= config.step_rtol * scale))
+        # the last step: it moves every parameter by less than step_rtol or step_sigmas of its standard
+        # error, or cannot lower the cost by more than cost_rtol
+        std = _standard_errors(jacobian, residual, len(estimation) - len(variables))
+        last = (predicted <= config.cost_rtol * cost or bool(np.all(np.abs(step) <= config.step_rtol * scale))
+                or (std is not None and bool(np.all(np.abs(step) <= config.step_sigmas * std))))
         accepted = False
         for _ in range(config.halvings + 1):
             evaluator.set(values + step)
@@ -314,16 +330,13 @@ def fit_backbone(
         if last:
             outcome = BackboneFitOutcome.CONVERGED
             message = (f"the last Gauss-Newton step moved every parameter by less than {config.step_rtol:g} of its "
-                       f"start value or could lower the sum of squares by less than {config.cost_rtol:g} of it")
+                       f"start value or {config.step_sigmas:g} of its standard error, or could lower the sum of "
+                       f"squares by less than {config.cost_rtol:g} of it")
             break
         if not accepted:
             outcome, message = BackboneFitOutcome.NO_DESCENT, "no halving of the Gauss-Newton step lowered the sum of squares"
             break
-    dof = len(estimation) - len(variables)
-    std = None
-    if dof > 0:
-        variance = float(residual @ residual) / dof
-        std = np.sqrt(np.diag(variance * np.linalg.pinv(jacobian.T @ jacobian)))
+    std = _standard_errors(jacobian, residual, len(estimation) - len(variables))
     if np.array_equal(values, start):
         fitted_freqs = dict(start_freqs)
     else:
