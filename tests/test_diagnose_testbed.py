@@ -210,3 +210,6 @@ def test_diagnose_meets_the_goals_on_the_testbed(testbed: dict[str, Path], tmp_p
         assert report["even_term_test"]["status"] == "screened"
         assert report["even_term_test"]["t_linearised"] < report["even_term_test"]["screen_threshold_t"] or \
             report["even_term_test"]["explained_share_linearised"] < report["even_term_test"]["screen_threshold_explained"]
+    # First-harmonic FRFs cannot separate a cubic from an even term: the report says so, and only there.
+    twins = [(t["type"], set(t["dofs"])) for t in report["not_separated"]]
+    assert twins == ([("quadratic_stiffness", set(truth["dofs"]))] if name == "stepped_cubic" else [])

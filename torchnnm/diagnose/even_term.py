@@ -362,6 +362,24 @@ def fit_on_band(model: StructuralModel, location: Location, check: EvenTermCheck
     return check.fit if fit.status == FitStatus.DIVERGED else fit
 
 
+TWIN_TYPES = ("cubic_stiffness",)
+"""Named types an even term imitates on the first harmonic: ``k2 d^2`` softens it ``~ k2^2 a^2``, the
+amplitude law of a cubic."""
+
+
+def untested_twin(effect: dict[str, Any], not_made: EvenTermSkipped | EvenTermScreen) -> dict[str, Any] | None:
+    """The report's ``not_separated`` entry: ``quadratic_stiffness`` at the named connection, where the
+    named type is one an even term imitates and the test could not be made for want of time histories
+    (first-harmonic FRFs hold neither the second harmonic nor the offset); ``None`` otherwise."""
+    if not_made is not EvenTermSkipped.NO_TIME_HISTORY or effect.get("type") not in TWIN_TYPES:
+        return None
+    return {"type": EFFECT, "dofs": list(effect.get("dofs", [])),
+            "reason": (f"an even term k2 d^2 at the same connection acts on the first harmonic as a softening "
+                       f"~ k2^2 a^2, the amplitude law of {effect['type']}; its own signature, the second "
+                       "harmonic and the static offset, is not in first-harmonic FRFs: a time-history run "
+                       "(a sweep) at the top level separates the two")}
+
+
 def effect_entry(location: Location, fit: FitResult, check: EvenTermCheck, probability: float
                  ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """The report's effect and the updated model's ``[[nonlinearity]]`` tables for ``k2 d^2 + k3 d^3``

@@ -189,6 +189,8 @@ def write_report(
     if len(report["ties"]) > 1:
         lines += ["", "Tied (cannot be told apart within the noise): " + ", ".join(
             f"{c['type']} at {_where(c) or c.get('mode')} (p {c['probability']:.2f})" for c in report["ties"]) + "."]
+    for twin in report.get("not_separated", []):
+        lines += ["", f"Not separated by these data: {twin['type']} at {'-'.join(twin['dofs'])} ({twin['reason']})."]
     even = report.get("even_term_test")
     if even is not None and even.get("status") == "skipped":
         lines += ["", f"Second-harmonic test not made: {even['reason']}."]

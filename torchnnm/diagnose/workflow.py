@@ -520,6 +520,7 @@ def diagnose(
         "discrepancies": [{k: v for k, v in d.items() if k != "amplitude"} for d in discrepancies],
         "effect": effect,
         "ties": [_candidate_entry(c, residual_of.gap) for c in ties],
+        "not_separated": [twin] if (twin := even_term.untested_twin(effect, even_not_made)) else [],
         "fitted_candidates": [_candidate_entry(c, residual_of.gap) for c in fitted],
         "candidates": [
             {"type": h.type, "dofs": h.dofs, **({"connections": h.connections} if len(h.connections) > 1 else {}),
