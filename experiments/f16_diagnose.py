@@ -50,7 +50,7 @@ from torchnnm.diagnose.update import _table
 from torchnnm.gvt.frf import fit_mode, h1_frf
 from torchnnm.gvt.records import TimeHistory
 from torchnnm.io.campaign import Campaign, Run, read_campaign, write_campaign
-from torchnnm.io.f16 import CHANNELS, SINE_SWEEP_AMPLITUDE, find_file, list_files, read_f16
+from torchnnm.io.f16 import CHANNELS, SINE_SWEEP_AMPLITUDE, F16DataError, data_folder, find_file, list_files, read_f16
 from torchnnm.io.model_file import load_model
 from torchnnm.model import StructuralModel
 
@@ -208,6 +208,18 @@ def main() -> None:
     parser.add_argument("--out", required=True, type=Path)
     parser.add_argument("--data", type=Path, default=None, help="F-16 data folder (default: the shipped one)")
     args = parser.parse_args()
+    if args.out.exists() and (not args.out.is_dir() or any(args.out.iterdir())):
+        parser.error(f"--out {args.out}: exists and is not an empty folder; the experiment writes its campaigns, "
+                     "models and reports there and replaces nothing: choose another --out")
+    try:
+        data_folder(args.data)
+    except F16DataError as error:
+        parser.error(f"--data: {error}")
+    run(args)
+
+
+def run(args: argparse.Namespace) -> None:
+    """The experiment on ``args.data`` into the empty or new folder ``args.out``."""
     torch.set_num_threads(1)
     began = time.perf_counter()
     args.out.mkdir(parents=True, exist_ok=True)

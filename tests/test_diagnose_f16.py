@@ -54,3 +54,22 @@ def test_f16_diagnosis_halves_the_validation_gap_and_the_benchmark_rms_error(fol
     assert report["validation"]["gap_after"] < 0.5 * report["validation"]["gap_before"]
     rms = report["f16"]["e_rms_validation_m_s2"]
     assert all(rms["frf_route"][level] < rms["linear"][level] for level in rms["linear"])
+
+
+@pytest.mark.parametrize("case", ["missing_data", "used_out"])
+def test_the_experiment_refuses_a_missing_data_folder_and_a_used_out_folder(experiment, tmp_path, monkeypatch,
+                                                                            capsys, case):
+    """No traceback and nothing written: a clear refusal naming the argument (needs no data)."""
+    out = tmp_path / "out"
+    if case == "used_out":
+        out.mkdir()
+        (out / "report.json").write_text("{}\n")
+    data = tmp_path / "no-such-folder" if case == "missing_data" else tmp_path
+    monkeypatch.setattr("sys.argv", ["f16_diagnose.py", "--out", str(out), "--data", str(data)])
+    with pytest.raises(SystemExit) as stop:
+        experiment.main()
+    assert stop.value.code == 2
+    message = capsys.readouterr().err
+    assert ("--data" in message and "not found" in message) if case == "missing_data" else \
+        ("--out" in message and "not an empty folder" in message)
+    assert (out / "report.json").read_text() == "{}\n" if case == "used_out" else not out.exists()
