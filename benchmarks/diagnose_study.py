@@ -192,6 +192,10 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     import torch
 
+    if args.practice is not None and not any((p / "truth.json").is_file() for p in
+                                             (args.practice.iterdir() if args.practice.is_dir() else [])):
+        parser.error(f"--practice {args.practice}: not a folder of practice campaigns (none of its folders holds a "
+                     "truth.json); the practice set is ../shared/data/hidden_effect_practice")
     torch.set_num_threads(1)
     types = args.types.split(",")
     structures = args.structures.split(",")
