@@ -2,7 +2,8 @@
 
 - the play operator's scan against the sample-by-sample recursion, its tangent against finite
   differences;
-- the describing function against Caughey's closed form of the elastoplastic element (1960): with
+- the describing function (closed form in the element) and the play operator's sampled steady loop
+  against Caughey's closed form of the elastoplastic element (1960): with
   ``cos(beta) = 1 - 2 r / a``, ``Re N = k_t (beta - sin(2 beta) / 2) / pi`` and, from the area
   ``4 F_s (a - r)`` of the hysteresis loop, ``Im N = 4 F_s (a - r) / (pi a^2)``;
 - the frequency-domain forced response against an event-driven scipy DOP853 integration that
@@ -46,11 +47,28 @@ def test_describing_function_matches_the_closed_form_of_the_elastoplastic_elemen
     kt, r = 2.0e4, 1e-3
     element = JenkinsFriction(2, [0, 1], kt, r)
     a = r * np.array([0.5, 1.0, 1.01, 1.5, 3.0, 10.0, 100.0])
-    beta = np.arccos(np.clip(1 - 2 * r / a, -1.0, 1.0))
-    closed = kt * (beta - np.sin(2 * beta) / 2) / np.pi + 1j * np.where(a > r, 4 * kt * r * (a - r) / (np.pi * a**2), 0)
+
+    def closed_at(a: np.ndarray) -> np.ndarray:
+        beta = np.arccos(np.clip(1 - 2 * r / a, -1.0, 1.0))
+        return kt * (beta - np.sin(2 * beta) / 2) / np.pi + 1j * np.where(a > r, 4 * kt * r * (a - r) / (np.pi * a**2), 0)
+
+    closed = closed_at(a)
     # The element adds the slip to the stuck spring k_t of the linear model: N_joint = k_t + N_slip.
     joint = kt + describing_function(element, a, 2 * np.pi * 10.0, n_samples=128)
-    assert np.max(np.abs(joint - closed) / np.abs(closed)) < 1e-4
+    assert np.max(np.abs(joint - closed) / np.abs(closed)) < 1e-12
+    # The play operator's steady loop, sampled (the AFT's path for laws without a closed form),
+    # gives the same first harmonic.
+    phase = 2 * np.pi * np.arange(128) / 128
+    loop = element.periodic_law(torch.as_tensor(a[:, None] * np.cos(phase)), torch.zeros(a.size, 128)).numpy()
+    sampled = kt + (loop @ (np.exp(-1j * phase) * 2 / 128)) / a
+    assert np.max(np.abs(sampled - closed) / np.abs(closed)) < 1e-4
+    # dT/da, T = N_slip a, against central differences of the closed form
+    first, slope = element.cosine_first_harmonic(a)
+    h = 1e-7 * a
+    difference = ((a + h) * (closed_at(a + h) - kt) - (a - h) * (closed_at(a - h) - kt)) / (2 * h)
+    off_kink = np.abs(a - r) > 2 * h
+    assert np.max(np.abs(slope - difference)[off_kink] / np.abs(difference[off_kink] + kt)) < 1e-6
+    np.testing.assert_allclose(first, a * (closed - kt), rtol=1e-12, atol=1e-12 * kt * r)
 
 
 def _event_driven_reference(kt: float, r: float, amplitude: float, fs: float, n: int) -> tuple[np.ndarray, np.ndarray]:

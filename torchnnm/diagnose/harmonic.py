@@ -114,8 +114,13 @@ def _aft_with_memory(law: Law, a: np.ndarray, w: np.ndarray, cos: np.ndarray, si
 
     Its force at a sample depends on the whole period, so ``dT/da`` is not a sum of pointwise
     slopes: it is the central difference of ``T`` in ``a``. Rate independence makes ``T`` a function
-    of ``a`` alone (``uses_d`` only).
+    of ``a`` alone (``uses_d`` only). An element that gives its first harmonic along a cosine in
+    closed form (``cosine_first_harmonic``, e.g. the Jenkins joint) is asked for it instead.
     """
+    closed_form = getattr(getattr(law, "__self__", None), "cosine_first_harmonic", None)
+    if callable(closed_form):
+        first, slope = closed_form(a)
+        return first, slope, True, False
     def first(amplitude: np.ndarray) -> np.ndarray:
         d = amplitude[..., None] * cos
         s = law(torch.as_tensor(d, dtype=DTYPE), torch.as_tensor(-(amplitude * w)[..., None] * sin, dtype=DTYPE))

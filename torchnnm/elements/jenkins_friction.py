@@ -179,6 +179,27 @@ class JenkinsFriction(ConnectionElement):
 
     periodic_law.memory = True  # type: ignore[attr-defined]  # read by the harmonic balance's AFT
 
+    def cosine_first_harmonic(self, amplitude: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """First harmonic ``T`` [N] of the slip force on the steady loop of ``d = a cos(wt)``, and
+        ``dT/da`` [N/m], both complex like ``amplitude`` (``a`` [m], any shape); closed form.
+
+        The joint (stuck spring and slider) is the elastoplastic element, whose describing function is
+        ``k (b - sin(2b) / 2) / pi + 4 i k r (a - r) / (pi a^2)`` with ``cos b = 1 - 2 r / a`` for
+        ``a > r`` and ``k`` (stuck) below; the slip force is the joint's less the stuck spring's, so
+        ``T = a (N_joint - k)``. The harmonic balance's AFT uses it instead of running the play operator
+        on the sampled loop (its error there: about 1e-5 at 8x oversampling).
+        """
+        k, r = float(self.stiffness), float(self.slip_displacement)
+        a = np.asarray(amplitude, dtype=float)
+        slipping = a > r
+        safe = np.where(slipping, a, 2.0 * r)
+        u = 1.0 - 2.0 * r / safe
+        b = np.arccos(u)
+        root = np.sqrt(np.clip(1.0 - u * u, 0.0, None))
+        first = safe * k * (b - np.sin(2.0 * b) / 2.0) / np.pi - safe * k + 4j * k * r * (safe - r) / (np.pi * safe)
+        slope = k * (b - np.sin(2.0 * b) / 2.0 - 4.0 * r * root / safe) / np.pi - k + 4j * k * r * r / (np.pi * safe**2)
+        return np.where(slipping, first, 0.0 + 0.0j), np.where(slipping, slope, 0.0 + 0.0j)
+
     @property
     def harmonic_law(self) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
         return self.periodic_law
