@@ -1,99 +1,141 @@
-"""The seed's aircraft scenario (torchnnm.diagnose.aircraft_case): a linear model of the aircraft
-against a campaign simulated from the aircraft with its four softening tank connections.
+"""The seed's aircraft scenario as an independent hidden-effect case (benchmarks/aircraft_hidden_effect.py).
 
-The diagnosis must name softening cubic stiffness at the tank connections, fit ``k3`` close to the
-truth's -1e13 N/m^3, close the validation gap, and give a wing-torsion NNM backbone that matches
-the truth's. References: the 348-DOF Craig-Bampton model's own eigenvalues (scipy), the hidden
-truth, and the first-order harmonic-balance estimate of the backbone shift.
+A 30-mode linear modal model of the aircraft is diagnosed against a campaign made by the case's own
+DOP853 integration of the 40 lowest modes of the 348-DOF Craig-Bampton model, with a softening
+cubic-with-quintic law in each of the four tip-tank attachments. The candidate locations come from
+the sensor geometry (44: sensor pairs within 1 m, congruent groups, every sensor to ground), not
+from the truth. References: scipy's eigenvalues of the 348-DOF model, the closed-form modal
+receptance, the equivalent-cubic bounds of the truth's law, and first-order harmonic balance.
 """
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 import scipy.linalg
 
-from torchnnm.diagnose import DiagnoseConfig, diagnose
-from torchnnm.diagnose.aircraft_case import AircraftCaseConfig, draw_aircraft_case
-from torchnnm.diagnose.backbone import backbone_curve
-from torchnnm.diagnose.candidates import Location
-from torchnnm.io.model_file import load_model
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
-CONFIG = AircraftCaseConfig()
+import aircraft_hidden_effect as ah  # noqa: E402
+
+from torchnnm.diagnose import DiagnoseConfig, diagnose  # noqa: E402
+from torchnnm.diagnose.backbone import backbone_curve  # noqa: E402
+from torchnnm.diagnose.candidates import Location  # noqa: E402
+from torchnnm.io.model_file import load_model  # noqa: E402
+
+CONFIG = ah.AircraftCaseConfig()
 
 
 @pytest.fixture(scope="module")
 def aircraft(tmp_path_factory):
     folder = tmp_path_factory.mktemp("aircraft")
-    case = draw_aircraft_case(folder, CONFIG)
+    case = ah.build_case(folder / "case", CONFIG)
     config = DiagnoseConfig(band=case.band, locations=case.locations, max_iterations=3)
     report = diagnose(case.model_path, case.campaign_path, folder / "out", config, progress=False)
     return case, report, load_model(folder / "out" / "model_updated.toml")
 
 
-def test_the_modal_models_keep_the_aircraft_modes_and_tank_springs(aircraft):
+def _truth_record(case: ah.AircraftCase) -> dict:
+    return json.loads((case.folder / "truth.json").read_text())
+
+
+def test_the_nominal_model_is_a_truncation_of_the_aircraft(aircraft):
     case, _, _ = aircraft
     full = load_model(case.aircraft_path)
     assert full.n_dofs == 348 and len(full.elements) == 4
     expected = np.sqrt(scipy.linalg.eigh(full.stiffness.detach().numpy(), full.mass.detach().numpy(), eigvals_only=True,
-                                         subset_by_index=[0, CONFIG.n_modes - 1])) / (2 * math.pi)
+                                         subset_by_index=[0, CONFIG.truth_modes - 1])) / (2 * math.pi)
+    np.testing.assert_allclose(case.frequencies, expected, rtol=1e-9)
     nominal = load_model(case.model_path)
-    assert nominal.n_dofs == CONFIG.n_modes and len(nominal.elements) == 0
-    # the modal model's M = (Phi_s Phi_s')^-1 has cond 5.7e8 here: eigenvalues to ~1e-16 * cond
-    np.testing.assert_allclose(nominal.linear_modes().freq_hz, expected, rtol=1e-6)
-    np.testing.assert_allclose(case.truth.linear_modes().freq_hz, expected, rtol=1e-6)
+    assert nominal.n_dofs == CONFIG.n_modes < CONFIG.truth_modes and not nominal.elements
+    # M = (P P')^-1 has cond ~5e8 here: eigenvalues to ~1e-16 * cond
+    np.testing.assert_allclose(nominal.linear_modes().freq_hz, expected[: CONFIG.n_modes], rtol=1e-6)
     exported = {(full.dof_labels[e.dofs[0]], full.dof_labels[e.dofs[1]]) for e in full.elements}
     assert set(case.connections) == exported
-    assert all(float(e.k3) == CONFIG.k3 for e in case.truth.elements)
-    # the tank-loading symmetric wing torsion (27.8 Hz on this small mesh)
+    # the tank-loading symmetric wing torsion (27.3 Hz on this small mesh) inside the sweep
     assert 20.0 < expected[case.torsion_mode - 1] < 40.0
     assert case.band[0] < expected[case.torsion_mode - 1] < case.band[1]
-    # The kept modes carry only part of each connection's static flexibility (the rest is local).
-    assert all(0.05 < share < 1.0 for share in case.residual_flexibility)
+    # the truth's extra modes cover the third harmonic of the sweep (3:1 internal resonances the
+    # nominal model cannot show)
+    assert expected[CONFIG.n_modes - 1] < 3 * case.band[1] < expected[-1]
 
 
+def test_the_truth_integrator_matches_the_closed_form_linear_response(aircraft):
+    case, _, _ = aircraft
+    linear = dataclasses.replace(case.truth, law=None)
+    f0, f1 = case.band[0] + 0.5, case.band[1] - 0.5
+    sweep = ah.he.SweptSine(case.levels[0], f0, f1, duration=(f1 - f0) / CONFIG.sweep_rate, tail=CONFIG.tail)
+    times = np.arange(int(round(sweep.length * CONFIG.sample_rate))) / CONFIG.sample_rate
+    closed_form = linear.linear_response(sweep(times), CONFIG.sample_rate)
+    q, _ = linear.simulate(sweep, times, np.abs(closed_form).max(axis=1) + 1e-30)
+    d_closed, d_simulated = linear.couplings @ closed_form, linear.couplings @ q
+    assert np.abs(d_simulated - d_closed).max() < 1e-5 * np.abs(d_closed).max()
 
 
-def test_softening_cubic_stiffness_is_named_at_the_tank_connections(aircraft):
+def test_the_candidates_come_from_the_sensor_geometry_and_include_wrong_ones(aircraft):
+    case, _, _ = aircraft
+    pairs = [loc for loc in case.locations if len(loc) == 2 and isinstance(loc[0], str)]
+    groups = [loc for loc in case.locations if not isinstance(loc[0], str)]
+    grounds = [loc for loc in case.locations if len(loc) == 1]
+    assert len(grounds) == CONFIG.n_modes
+    assert set(case.connections) <= set(pairs) and len(pairs) > 2 * len(case.connections)
+    assert any(set(group) == set(case.connections) for group in groups)
+
+
+def test_softening_cubic_stiffness_is_named_at_the_four_attachments(aircraft):
     case, report, updated = aircraft
     effect = report["effect"]
     assert effect["type"] == "cubic_stiffness"
     assert {tuple(pair) for pair in effect["connections"]} == set(case.connections)
-    assert effect["parameters"]["k3"] == pytest.approx(CONFIG.k3, rel=0.05)
-    assert len(updated.elements) == 4 and all(float(e.k3) == effect["parameters"]["k3"] for e in updated.elements)
-    # 1 % measurement noise: the updated model is at the noise floor on runs it was not fitted to
-    # (the nominal model's gap at the lowest level, nearly linear, is 0.015).
+    # The law k3 d^3 + k5 d^5 has the first harmonic of a cubic k3 + 5/6 k5 a^2 at amplitude a, so a
+    # cubic fitted to it lies between k3 (a -> 0) and that value at the largest deformation of the
+    # data; 3 % more for the nominal model's truncation (modes 31-40 missing).
+    largest = max(run["max_attachment_deformation_m"] for run in _truth_record(case)["runs"])
+    bounds = sorted((CONFIG.k3, CONFIG.k3 + 5 / 6 * CONFIG.k5 * largest**2))
+    k3 = effect["parameters"]["k3"]
+    assert bounds[0] - 0.03 * abs(CONFIG.k3) <= k3 <= bounds[1] + 0.03 * abs(CONFIG.k3)
+    assert len(updated.elements) == 4 and all(float(e.k3) == k3 for e in updated.elements)
+    # The goal: the validation gap at least halved.
     assert report["validation"]["gap_before"] > 0.2
-    assert report["validation"]["gap_after"] < 0.01
+    assert report["validation"]["gap_after"] <= 0.5 * report["validation"]["gap_before"]
 
 
-def test_updated_wing_torsion_backbone_matches_the_truth(aircraft):
-    """Truth (four hidden springs) against the updated model, as functions of the first connection's
-    first-harmonic deformation, up to the linear model's top-level peak deformation."""
+def test_updated_wing_torsion_backbone_matches_the_truth_law_on_the_nominal_modes(aircraft):
+    """The backbone of the nominal model with the truth's springs (cubic with quintic) against the
+    updated model's, as functions of the first attachment's first-harmonic deformation, continued to
+    1.5 x the top level's. Diagnose adds laws, not modes, so that is what it can reach; what the
+    40-mode truth adds (its modes 31-40) is in notes/issue-14.md."""
     case, _, updated = aircraft
     mode = case.torsion_mode
-    direction = Location(case.connections[0]).vector(updated)
-    # Both continued past the top level (targets 1.5 x): the continuation steps grow along the
-    # branch, and the truth's points inside the updated curve must still reach the top level.
-    truth = backbone_curve(case.truth, mode, direction, 1.5 * CONFIG.peak_deformation)
-    model = backbone_curve(updated, mode, direction, 1.5 * CONFIG.peak_deformation)
-    f0 = float(case.truth.linear_modes().freq_hz[mode - 1])
-    # The updated curve at the truth's points, interpolated in A^2 (the shift is ~ A^2 to first order).
+    amplitude_max = 1.5 * CONFIG.peak_deformation
+    truth = backbone_curve(case.reference, mode, Location(case.connections[0]).vector(case.reference), amplitude_max)
+    model = backbone_curve(updated, mode, Location(case.connections[0]).vector(updated), amplitude_max)
+    f0 = float(case.frequencies[mode - 1])
     inside = truth.amplitude <= model.amplitude[-1]
     amplitude, truth_shift = truth.amplitude[inside], truth.freq_hz[inside] - f0
     model_shift = np.interp(amplitude**2, model.amplitude**2, model.freq_hz) - f0
     assert amplitude[-1] >= CONFIG.peak_deformation and truth_shift[-1] < -0.01 * f0  # a softening beyond 1 %
-    np.testing.assert_allclose(model_shift, truth_shift, rtol=0.05, atol=1e-5 * f0)
+    # The fitted k3 is within the k3 test's bounds (the equivalent cubic's spread over the data,
+    # plus 3 %), and a cubic cannot follow the quintic part: the shifts differ by up to both spreads
+    # (5/6 k5 A^2 / k3 at the amplitude A) plus 3 %.
+    largest = max(run["max_attachment_deformation_m"] for run in _truth_record(case)["runs"])
+    spread = 5 / 6 * CONFIG.quintic_share * (np.append(amplitude, largest) / CONFIG.peak_deformation) ** 2
+    tolerance = 0.03 + spread[-1] + spread[:-1]
+    assert np.all(np.abs(model_shift - truth_shift) <= tolerance * np.abs(truth_shift) + 1e-5 * f0)
     # Independent check of the truth's curve: first-order harmonic balance with the four springs,
-    # w^2 = w0^2 + 3/4 k3 sum_e (b_e' phi)^4 a^2, a = A / (b_1' phi). The neglected terms are second
-    # order (test_diagnose.py), so the relative error of the shift is c x the relative shift; here
-    # c = 4.1-4.2 for shifts of 0.09-0.45 % (constant, as the expansion says; 2.3-2.9 on the chain:
-    # modes 20 and 22, within 2 %, couple more strongly), tolerance 6 x, up to a 1 % shift.
-    shapes = case.truth.linear_modes().shapes[:, mode - 1]
-    couplings = np.array([float(e.localisation.numpy() @ shapes) for e in case.truth.elements])
+    # w^2 = w0^2 + 3/4 k3 S4 a^2 + 5/8 k5 S6 a^4, a = A / c_1 the modal amplitude, S_p = sum_e c_e^p.
+    # The neglected terms are second order in the shift (c x the relative shift, c ~ 4), tolerance
+    # 6 x, up to a 1 % shift.
+    couplings = case.truth.couplings[:, mode - 1]
+    a = amplitude / abs(couplings[0])
     w0 = 2 * math.pi * f0
-    estimate = np.sqrt(w0**2 + 0.75 * CONFIG.k3 * np.sum(couplings**4) * (amplitude / couplings[0]) ** 2) / (2 * math.pi)
+    estimate = np.sqrt(w0**2 + 0.75 * CONFIG.k3 * np.sum(couplings**4) * a**2
+                       + 0.625 * CONFIG.k5 * np.sum(couplings**6) * a**4) / (2 * math.pi)
     relative = (estimate - f0) / f0
     moderate = relative > -0.01
     assert moderate.sum() >= 5
