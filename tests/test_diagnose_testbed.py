@@ -213,3 +213,27 @@ def test_diagnose_meets_the_goals_on_the_testbed(testbed: dict[str, Path], tmp_p
     # First-harmonic FRFs cannot separate a cubic from an even term: the report says so, and only there.
     twins = [(t["type"], set(t["dofs"])) for t in report["not_separated"]]
     assert twins == ([("quadratic_stiffness", set(truth["dofs"]))] if name == "stepped_cubic" else [])
+    if name == "stepped_cubic":
+        _check_stepped_sine_find_table(report, truth)
+
+
+def _check_stepped_sine_find_table(report: dict, truth: dict) -> None:
+    """Stepped-sine runs get the Find table: per mode and force level, frequency and damping of the
+    measured FRFs against the model's. The generator's first-order prediction of the target mode's
+    frequency shift at the top level is the reference (sign, and size within a factor 2); after the
+    update, the model's frequency is at least twice as close to the measured one at every level
+    where the nominal's shift was significant."""
+    sizing = truth["sizing"]
+    rows = [d for d in report["frf_discrepancies"] if d["mode"] == sizing["target_mode"]]
+    assert len(rows) == len({d["run"] for d in report["runs"]}) and rows[0]["kind"] == "amplitude_dependent"
+    assert [d["force_amplitude_n"] for d in rows] == sorted(d["force_amplitude_n"] for d in rows)
+    predicted, top = sizing["predicted_frequency_shift_top"], rows[-1]["freq_shift_rel"]
+    assert np.sign(top) == np.sign(predicted) and 0.5 <= top / predicted <= 2.0
+    band = next(b for b in report["frf_bands"] if b["mode"] == sizing["target_mode"])
+    assert np.sign(band["freq_shift_trend_per_log_amplitude"]) == np.sign(predicted)
+    after = {d["run"]: d for d in report["frf_discrepancies_after"] if d["mode"] == sizing["target_mode"]}
+    for d in rows:
+        if abs(d["freq_shift_rel"]) > 3 * d["freq_sigma_rel"]:
+            a = after[d["run"]]
+            assert abs(a["freq_simulated_hz"] - d["freq_measured_hz"]) <= 0.5 * abs(d["freq_simulated_hz"]
+                                                                                     - d["freq_measured_hz"])

@@ -10,6 +10,10 @@ misfit, or a quarter of a frequency line), and a shift beyond ``3 sigma_f`` is s
 A band whose shifts or damping changes vary across levels beyond the noise is amplitude-dependent
 (a missing nonlinearity); one that disagrees alike at every level is amplitude-independent (a
 linear model error).
+
+Stepped-sine (FRF) runs get the same table from their measured first-harmonic FRFs against the
+model's at the same force amplitude (:func:`find_frf_discrepancies`): there a frequency is known to
+a quarter of the local line spacing, and the trends are against the controlled force amplitude.
 """
 from __future__ import annotations
 
@@ -20,8 +24,9 @@ from typing import Any
 import numpy as np
 
 from ..gvt.frf import fit_mode, h1_frf
-from ..gvt.records import Channel, TimeHistory
+from ..gvt.records import Channel, FrequencyResponse, TimeHistory
 from ..model import StructuralModel
+from .frf_runs import FrfRun
 from .measurements import MeasuredRun
 
 
@@ -70,6 +75,68 @@ def _frfs(model: StructuralModel, run: MeasuredRun, response: np.ndarray, band: 
         return h1_frf(record, band=band)
 
 
+def _row(band: tuple[float, float], mode: int, run: MeasuredRun | FrfRun, measured: list, predicted: list,
+         resolution_hz: float) -> dict[str, Any] | None:
+    """One report row: single-mode fits of the most responsive channel's measured and model FRFs;
+    None when the band holds too few lines or no resonance. ``resolution_hz``: the frequency
+    resolution (1 / record length, or the local line spacing)."""
+    if measured[0].frequency.size < 6:
+        return None
+    peaks = [np.abs(h.values).max() for h in measured]
+    s = int(np.argmax(peaks))
+    try:
+        fit_meas = fit_mode(measured[s], band)
+        fit_sim = fit_mode(predicted[s], band)
+    except ValueError:
+        return None
+    sigma = max(abs(fit_meas.damping_ratio) * fit_meas.residual, 0.25 * resolution_hz / fit_sim.frequency)
+    shift = (fit_meas.frequency - fit_sim.frequency) / fit_sim.frequency
+    sensor_errors = {
+        str(m.response): float(np.linalg.norm(m.values - p.values) / np.linalg.norm(m.values))
+        for m, p in zip(measured, predicted)
+    }
+    return {
+        "band_hz": [round(band[0], 4), round(band[1], 4)],
+        "mode": mode + 1,
+        "level": run.level,
+        "run": run.name,
+        "use": run.use,
+        "sensor": str(measured[s].response),
+        "freq_measured_hz": fit_meas.frequency,
+        "freq_simulated_hz": fit_sim.frequency,
+        "freq_shift_rel": shift,
+        "freq_sigma_rel": sigma,
+        "damping_measured": fit_meas.damping_ratio,
+        "damping_simulated": fit_sim.damping_ratio,
+        "damping_change": fit_meas.damping_ratio - fit_sim.damping_ratio,
+        "peak_ratio": float(peaks[s] / np.abs(predicted[s].values).max()),
+        "response_error": sensor_errors[str(measured[s].response)],
+        "sensor_errors": sensor_errors,
+        "significant": bool(abs(shift) > 3.0 * sigma or sensor_errors[str(measured[s].response)] > 0.1),
+        "amplitude": run.amplitude,
+    }
+
+
+def _summary(rows: list[dict[str, Any]], band: tuple[float, float], mode: int) -> BandSummary:
+    """Band kind over the levels (rows in ascending level) and the trends per log amplitude; sets
+    each row's ``kind``."""
+    shifts = np.array([r["freq_shift_rel"] for r in rows])
+    dampings = np.array([r["damping_change"] for r in rows])
+    sigmas = np.array([r["freq_sigma_rel"] for r in rows])
+    zeta = np.array([abs(r["damping_measured"]) for r in rows])
+    amplitude = np.log(np.array([r["amplitude"] for r in rows]))
+    varies = (shifts.max() - shifts.min() > 3.0 * sigmas.max()) or (
+        dampings.max() - dampings.min() > 3.0 * max(zeta.max() * 0.05, 1e-4)
+    )
+    significant = any(r["significant"] for r in rows)
+    kind = "amplitude_dependent" if varies and significant else (
+        "amplitude_independent" if significant else "none")
+    trend = lambda y: float(np.polyfit(amplitude, y, 1)[0]) if len(rows) > 1 and np.ptp(amplitude) > 0 else 0.0
+    for r in rows:
+        r["kind"] = kind
+    return BandSummary(band, mode + 1, kind, trend(shifts), trend(dampings), rows[-1]["sensor"])
+
+
 def find_discrepancies(
     model: StructuralModel, runs: Sequence[MeasuredRun], simulated: Sequence[np.ndarray],
     analysis_band: tuple[float, float],
@@ -83,60 +150,52 @@ def find_discrepancies(
         rows = []
         for i in order:
             run = runs[i]
-            measured = _frfs(model, run, run.response, band)
-            predicted = _frfs(model, run, simulated[i], band)
-            if measured[0].frequency.size < 6:
+            row = _row(band, mode, run, _frfs(model, run, run.response, band), _frfs(model, run, simulated[i], band),
+                       run.sample_rate / run.n_samples)
+            if row is not None:
+                rows.append(row)
+        if rows:
+            summaries.append(_summary(rows, band, mode))
+            records += rows
+    return records, summaries
+
+
+def _band_frfs(model: StructuralModel, run: FrfRun, values: np.ndarray, band: tuple[float, float]) -> list:
+    inside = (run.frequency >= band[0]) & (run.frequency <= band[1])
+    reference = Channel(model.dof_labels[run.excitation_dof], "force")
+    return [FrequencyResponse(run.frequency[inside], row[inside], channel, reference)
+            for channel, row in zip(run.channels, values)]
+
+
+def find_frf_discrepancies(
+    model: StructuralModel, runs: Sequence[FrfRun], predicted: Sequence[np.ndarray],
+    analysis_band: tuple[float, float],
+) -> tuple[list[dict[str, Any]], list[BandSummary]]:
+    """:func:`find_discrepancies` for FRF runs: ``predicted[i]`` (n_channels, k) is the model's
+    first-harmonic FRF of ``runs[i]`` at its force amplitude, in each channel's quantity. Levels are
+    the force amplitudes [N]; rows carry ``amplitude`` = that amplitude. A level whose measured fit
+    has no positive damping or no frequency inside the band gives no row (the lines miss that mode)."""
+    if not runs:
+        return [], []
+    spacing = min(float(np.median(np.diff(run.frequency))) for run in runs if run.n_lines > 1)
+    order = np.argsort([run.amplitude for run in runs], kind="stable")
+    records: list[dict[str, Any]] = []
+    summaries = []
+    for mode, band in mode_bands(model, analysis_band, 1.0 / spacing):
+        rows = []
+        for i in order:
+            run = runs[i]
+            inside = run.frequency[(run.frequency >= band[0]) & (run.frequency <= band[1])]
+            if inside.size < 2:
                 continue
-            peaks = [np.abs(h.values).max() for h in measured]
-            s = int(np.argmax(peaks))
-            try:
-                fit_meas = fit_mode(measured[s], band)
-                fit_sim = fit_mode(predicted[s], band)
-            except ValueError:
-                continue
-            seconds_run = run.n_samples / run.sample_rate
-            sigma = max(abs(fit_meas.damping_ratio) * fit_meas.residual, 0.25 / (fit_sim.frequency * seconds_run))
-            shift = (fit_meas.frequency - fit_sim.frequency) / fit_sim.frequency
-            sensor_errors = {
-                str(m.response): float(np.linalg.norm(m.values - p.values) / np.linalg.norm(m.values))
-                for m, p in zip(measured, predicted)
-            }
-            rows.append({
-                "band_hz": [round(band[0], 4), round(band[1], 4)],
-                "mode": mode + 1,
-                "level": run.level,
-                "run": run.name,
-                "use": run.use,
-                "sensor": str(measured[s].response),
-                "freq_measured_hz": fit_meas.frequency,
-                "freq_simulated_hz": fit_sim.frequency,
-                "freq_shift_rel": shift,
-                "freq_sigma_rel": sigma,
-                "damping_measured": fit_meas.damping_ratio,
-                "damping_simulated": fit_sim.damping_ratio,
-                "damping_change": fit_meas.damping_ratio - fit_sim.damping_ratio,
-                "peak_ratio": float(peaks[s] / np.abs(predicted[s].values).max()),
-                "response_error": sensor_errors[str(measured[s].response)],
-                "sensor_errors": sensor_errors,
-                "significant": bool(abs(shift) > 3.0 * sigma or sensor_errors[str(measured[s].response)] > 0.1),
-                "amplitude": run.amplitude,
-            })
-        if not rows:
-            continue
-        shifts = np.array([r["freq_shift_rel"] for r in rows])
-        dampings = np.array([r["damping_change"] for r in rows])
-        sigmas = np.array([r["freq_sigma_rel"] for r in rows])
-        zeta = np.array([abs(r["damping_measured"]) for r in rows])
-        amplitude = np.log(np.array([r["amplitude"] for r in rows]))
-        varies = (shifts.max() - shifts.min() > 3.0 * sigmas.max()) or (
-            dampings.max() - dampings.min() > 3.0 * max(zeta.max() * 0.05, 1e-4)
-        )
-        significant = any(r["significant"] for r in rows)
-        kind = "amplitude_dependent" if varies and significant else (
-            "amplitude_independent" if significant else "none")
-        trend = lambda y: float(np.polyfit(amplitude, y, 1)[0]) if len(rows) > 1 and np.ptp(amplitude) > 0 else 0.0
-        for r in rows:
-            r["kind"] = kind
-        records += rows
-        summaries.append(BandSummary(band, mode + 1, kind, trend(shifts), trend(dampings), rows[-1]["sensor"]))
+            row = _row(band, mode, run, _band_frfs(model, run, run.values, band),
+                       _band_frfs(model, run, predicted[i], band),
+                       float(np.median(np.diff(inside))))
+            # The stepped lines cluster where the test engineer expected modes: a model mode whose
+            # band they miss gives a fit of a neighbour's tail, not a resonance of its own.
+            if row is not None and row["damping_measured"] > 0 and band[0] < row["freq_measured_hz"] < band[1]:
+                rows.append({**row, "force_amplitude_n": run.amplitude})
+        if rows:
+            summaries.append(_summary(rows, band, mode))
+            records += rows
     return records, summaries

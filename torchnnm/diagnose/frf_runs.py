@@ -245,6 +245,12 @@ def frf_residuals(model: StructuralModel, elements: Sequence[AbstractElement], r
     return _residual_batch(model, [elements], runs)[0][0]
 
 
+def prediction_gap(run: FrfRun, predicted: np.ndarray) -> float:
+    """:func:`frf_gap` of one run from its prediction ``predicted`` (n_channels, k)."""
+    error = np.sum(np.abs(predicted - run.values) ** 2, axis=1) / _scales(run) ** 2
+    return float(np.sqrt(error.sum() / len(run.channels)))
+
+
 def frf_gap(model: StructuralModel, elements: Sequence[AbstractElement], runs: Sequence[FrfRun]) -> float:
     """Normalised RMS FRF error ``sqrt(mean over runs and channels of ||e||^2 / ||H_meas||^2)``."""
     if not runs:

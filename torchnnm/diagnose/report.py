@@ -59,6 +59,51 @@ def _plot_frequency_amplitude(path: Path, band: dict[str, Any], report: dict[str
     plt.close(figure)
 
 
+def _plot_frf_trends(path: Path, band: dict[str, Any], report: dict[str, Any]) -> None:
+    """Identified frequency and damping of one FRF band against the controlled force amplitude:
+    measured, model before and model after."""
+    figure, (top, bottom) = plt.subplots(2, 1, figsize=(6, 6), sharex=True)
+    for key, label, style in (("frf_discrepancies", "model before", "s--"),
+                              ("frf_discrepancies_after", "model after", "o-")):
+        rows = [d for d in report[key] if d["mode"] == band["mode"]]  # ascending force already
+        force = [d["force_amplitude_n"] for d in rows]
+        if key == "frf_discrepancies":
+            top.plot(force, [d["freq_measured_hz"] for d in rows], "k^", label="measured")
+            bottom.plot(force, [100 * d["damping_measured"] for d in rows], "k^", label="measured")
+        top.plot(force, [d["freq_simulated_hz"] for d in rows], style, label=label)
+        bottom.plot(force, [100 * d["damping_simulated"] for d in rows], style, label=label)
+    top.set_ylabel("natural frequency [Hz]")
+    bottom.set_ylabel("damping ratio [%]")
+    bottom.set_xlabel("force amplitude [N]")
+    top.set_title(f"mode {band['mode']} from the stepped-sine FRFs")
+    top.legend(fontsize=8)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
+def _frf_find_lines(report: dict[str, Any]) -> list[str]:
+    """Section-1 table of the FRF runs: per band and force level, before and after the update."""
+    rows = report.get("frf_discrepancies", [])
+    if not rows:
+        return []
+    after = {(d["mode"], d["run"]): d for d in report.get("frf_discrepancies_after", [])}
+    lines = ["", "Stepped-sine (FRF) runs: single-mode fits of the first-harmonic FRFs at each controlled force "
+                 "amplitude (model after the update in the last two columns):", "",
+             "| band [Hz] | force [N] | use | f meas [Hz] | f model [Hz] | zeta meas | zeta model | shift | "
+             "band error | significant | kind | f after [Hz] | zeta after |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for d in rows:
+        a = after.get((d["mode"], d["run"]))
+        lines.append(
+            f"| {d['band_hz'][0]:.3g}-{d['band_hz'][1]:.3g} | {d['force_amplitude_n']:.4g} | {d['use']} | "
+            f"{d['freq_measured_hz']:.4f} | {d['freq_simulated_hz']:.4f} | {d['damping_measured']:.5f} | "
+            f"{d['damping_simulated']:.5f} | {d['freq_shift_rel']:+.4f} | {d['response_error']:.3f} | "
+            f"{d['significant']} | {d['kind']} | " + (f"{a['freq_simulated_hz']:.4f} | {a['damping_simulated']:.5f} |"
+                                                         if a else "- | - |"))
+    return lines
+
+
 def _plot_backbone(path: Path, backbone: dict[str, Any]) -> None:
     """Nominal and updated backbones (frequency against deformation amplitude) and the measured points."""
     figure, ax = plt.subplots(figsize=(6.5, 4.2))
@@ -148,6 +193,10 @@ def write_report(
         _plot_frfs(out / "frf_before_after.png", band, runs, before, after, model)
         _plot_frequency_amplitude(out / "frequency_amplitude.png", band, report)
         figures = ["frf_before_after.png", "frequency_amplitude.png"]
+    frf_band = affected_band(report.get("frf_bands", []))
+    if frf_band is not None:
+        _plot_frf_trends(out / "frf_frequency_damping_force.png", frf_band, report)
+        figures.append("frf_frequency_damping_force.png")
     if report["backbone"]["status"] != "skipped":
         _plot_backbone(out / "backbone.png", report["backbone"])
         figures.append("backbone.png")
@@ -173,6 +222,7 @@ def write_report(
             f"{d['freq_simulated_hz']:.4f} | {d['freq_shift_rel']:+.4f} | {d['damping_change']:+.4f} | "
             f"{d['peak_ratio']:.3f} | {d['response_error']:.3f} | {d['significant']} | {d['kind']} |"
         )
+    lines += _frf_find_lines(report)
     lines += ["", f"Localisation ({report['screening']}-error RSS reduction of the best effect at each connection):", ""]
     lines += [f"- {item['location']}: {item['rss_reduction']:.3f}" for item in report["localisation"]]
     lines += ["", "## 2. Name", "", f"Screening ({report['screening']} error), best 10 of {len(report['candidates'])}:", "",

@@ -22,10 +22,11 @@ from .backbone import BackboneConfig, show_backbone
 from .calibrate import calibrate_lowest_level
 from .candidates import LINEAR_DAMPING, LINEAR_STIFFNESS, NONE, Location, connections
 from .excitation import noise_gaps, summarise
-from .find import find_discrepancies
+from .find import find_discrepancies, find_frf_discrepancies
 from .localised import NotConverged
 from .fit import FitResult, FitStatus, fit_parameters
-from .frf_runs import FrfRun, frf_gap, frf_residuals, frf_segments, prepare_frf_runs, screen_frf
+from .frf_runs import (FrfRun, frf_residuals, frf_segments, predicted_frfs, prediction_gap,
+                       prepare_frf_runs, screen_frf)
 from .measurements import MeasuredRun, prepare_runs, split_uses
 from .report import write_report
 from .screening import METHODS, Hypothesis, choose_method, screen
@@ -293,13 +294,15 @@ def diagnose(
     simulator = Simulator(model, runs, sim_config) if runs else None
     before = [s.numpy() for s in simulator()] if simulator else []
     gaps_before = run_gaps([torch.as_tensor(s) for s in before], runs, sim_config)
-    frf_gaps_before = [frf_gap(model, [], [r]) for r in frf_runs]
+    frf_before = [predicted_frfs(model, [], r) for r in frf_runs]
+    frf_gaps_before = [prediction_gap(r, p) for r, p in zip(frf_runs, frf_before)]
     for run, value, floor in zip(runs, gaps_before, noise):
         say("find", f"{run.name} ({run.level}, {run.use}): gap {value:.4f}"
                     + (f", noise floor {floor:.4f}" if floor else ""))
     for run, value in zip(frf_runs, frf_gaps_before):
         say("find", f"{run.name} ({run.level}, {run.use}): FRF gap {value:.4f}")
     discrepancies, bands = find_discrepancies(model, runs, before, sim_config.band) if runs else ([], [])
+    frf_discrepancies, frf_bands = find_frf_discrepancies(model, frf_runs, frf_before, sim_config.band)
     at_noise = bool(runs) and not frf_runs and all(f is not None and g <= NONE_FACTOR * f
                                                     for g, f in zip(gaps_before, noise))
     calibration = None if at_noise else calibrate_lowest_level(
@@ -499,11 +502,14 @@ def diagnose(
     shown = simulator if working is model or not runs else Simulator(working, runs, sim_config)
     after = [s.numpy() for s in shown(added)] if shown and changed else before
     gaps_after = run_gaps([torch.as_tensor(s) for s in after], runs, sim_config)
-    frf_gaps_after = [frf_gap(working, added, [r]) for r in frf_runs] if changed else frf_gaps_before
+    frf_after = [predicted_frfs(working, added, r) for r in frf_runs] if changed else frf_before
+    frf_gaps_after = [prediction_gap(r, p) for r, p in zip(frf_runs, frf_after)]
     for run, b, a in zip(runs, gaps_before, gaps_after):
         say("show", f"{run.name} ({run.use}): gap {b:.4f} -> {a:.4f}")
     after_discrepancies = (find_discrepancies(working, runs, after, sim_config.band)[0] if changed and runs
                            else discrepancies)
+    frf_after_discrepancies = (find_frf_discrepancies(working, frf_runs, frf_after, sim_config.band)[0] if changed
+                               else frf_discrepancies)
 
     def subset_gap(time_gaps: Sequence[float], frf_gaps: Sequence[float], use: str | None) -> float:
         rows = [(g, len(r.channels)) for g, r in zip(time_gaps, runs) if use is None or r.use == use]
@@ -544,6 +550,11 @@ def diagnose(
                    "freq_shift_trend_per_log_amplitude": s.frequency_trend,
                    "damping_trend_per_log_amplitude": s.damping_trend} for s in bands],
         "discrepancies_after": [{k: v for k, v in d.items() if k != "amplitude"} for d in after_discrepancies],
+        "frf_discrepancies": [{k: v for k, v in d.items() if k != "amplitude"} for d in frf_discrepancies],
+        "frf_discrepancies_after": [{k: v for k, v in d.items() if k != "amplitude"} for d in frf_after_discrepancies],
+        "frf_bands": [{"band_hz": list(s.band_hz), "mode": s.mode, "kind": s.kind, "sensor": s.sensor,
+                       "freq_shift_trend_per_log_amplitude": s.frequency_trend,
+                       "damping_trend_per_log_amplitude": s.damping_trend} for s in frf_bands],
         "localisation": localisation,
         "linear_calibration": None if calibration is None else {
             **calibration.as_dict(model), "used": (("the nonlinear effect was fitted on the calibrated model"
