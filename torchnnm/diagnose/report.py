@@ -16,6 +16,12 @@ from .find import _frfs, affected_band  # noqa: E402
 from .measurements import MeasuredRun  # noqa: E402
 
 
+
+def _save(figure, path: Path) -> None:  # noqa: ANN001 - a matplotlib Figure
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
 def _where(entry: dict[str, Any]) -> str:
     """``"a-b"`` for one connection, ``"a-b+c-d"`` for a group, ``""`` for none."""
     return "+".join("-".join(labels) for labels in entry.get("connections", [entry["dofs"]]) if labels)
@@ -37,9 +43,7 @@ def _plot_frfs(path: Path, band: dict[str, Any], runs: Sequence[MeasuredRun], be
         ax.set_xlabel("frequency [Hz]")
     axes[0].set_ylabel("|FRF| [SI/N]")
     axes[0].legend(fontsize=7)
-    figure.tight_layout()
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
+    _save(figure, path)
 
 
 def _plot_frequency_amplitude(path: Path, band: dict[str, Any], report: dict[str, Any]) -> None:
@@ -54,9 +58,7 @@ def _plot_frequency_amplitude(path: Path, band: dict[str, Any], report: dict[str
     ax.set_ylabel("identified natural frequency [Hz]")
     ax.set_title(f"mode {band['mode']}: frequency against excitation level")
     ax.legend()
-    figure.tight_layout()
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
+    _save(figure, path)
 
 
 def _plot_frf_trends(path: Path, band: dict[str, Any], report: dict[str, Any]) -> None:
@@ -77,9 +79,7 @@ def _plot_frf_trends(path: Path, band: dict[str, Any], report: dict[str, Any]) -
     bottom.set_xlabel("force amplitude [N]")
     top.set_title(f"mode {band['mode']} from the stepped-sine FRFs")
     top.legend(fontsize=8)
-    figure.tight_layout()
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
+    _save(figure, path)
 
 
 def _frf_find_lines(report: dict[str, Any]) -> list[str]:
@@ -125,9 +125,7 @@ def _plot_backbone(path: Path, backbone: dict[str, Any]) -> None:
     ax.set_ylabel("frequency [Hz]")
     ax.set_title(f"mode {backbone['mode']}: NNM backbone against the measurement")
     ax.legend(fontsize=8)
-    figure.tight_layout()
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
+    _save(figure, path)
 
 
 def _backbone_lines(backbone: dict[str, Any]) -> list[str]:
