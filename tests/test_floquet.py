@@ -80,3 +80,39 @@ def test_unreliable_points_are_flagged_when_drift_exceeds_tolerance():
 def test_floquet_config_rejects_non_positive_tolerances(name):
     with pytest.raises(ValueError, match=name):
         FloquetConfig(**{name: 0.0})
+
+
+def test_brake_orbits_take_the_half_size_route_and_give_the_full_routes_multipliers():
+    """Backbone orbits start at their turning point (every velocity zero): their multipliers come
+    from the n x n position block of the monodromy. Compared here with the 2n x 2n deflation on the
+    same monodromies, on the seed's 2-DOF example (stable) and on the 3-DOF chain of the events tests
+    past its first bifurcation."""
+    model = load_model(example_path("twodof"))
+    for mode in (1, 2):
+        points, continuation = _branch(model, mode, energy_max=10.0)
+        scaling = continuation.scaling
+        for point in points:
+            assert point.floquet.half_size
+            full = floquet_analysis(model, point.z0, point.monodromy, point.tangent[:-1] * scaling.state,
+                                    FloquetConfig(brake_orbits=False))
+            assert not full.half_size
+            np.testing.assert_allclose(np.sort_complex(point.floquet.multipliers), np.sort_complex(full.multipliers),
+                                       atol=1e-8)
+            assert point.floquet.trivial_drift < 1e-6 and full.trivial_drift < 1e-6
+
+
+def test_an_orbit_that_is_not_at_its_turning_point_takes_the_full_route():
+    model = load_model(example_path("twodof"))
+    points, continuation = _branch(model, 1, energy_max=2.0)
+    point = points[-1]
+    # A quarter period later the orbit moves at full speed: the same multipliers, the full route.
+    flow = Flow(model, TorchdiffeqIntegrator(rtol=1e-11, atol=1e-11))
+    quarter = flow.evaluate(point.z0, 0.25 * point.period, with_monodromy=True)
+    shifted = quarter.z_end
+    later = flow.evaluate(shifted, point.period, with_monodromy=True)
+    # the family direction carried along by the flow (Phi p = p - p_T g holds for it too)
+    family = quarter.monodromy @ (point.tangent[:-1] * continuation.scaling.state)
+    result = floquet_analysis(model, shifted, later.monodromy, family, flow_direction=later.velocity_end)
+    assert not result.half_size
+    np.testing.assert_allclose(np.sort(np.angle(result.multipliers)), np.sort(np.angle(point.floquet.multipliers)),
+                               atol=1e-6)
