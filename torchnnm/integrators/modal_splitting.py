@@ -230,13 +230,14 @@ class _Kick:
         condensed modes (zero without condensation)."""
         return forces @ self.flexibility.T if self.condensed else torch.zeros_like(forces)
 
-    def tangent_deformation(self, reach: torch.Tensor, stiffness: torch.Tensor) -> torch.Tensor:
-        """``dd`` ``(m, m_e)`` from ``dreach = C dq`` ``(m, m_e)`` at one state."""
-        dd = reach
+    def tangent_force_maps(self, stiffness: torch.Tensor) -> torch.Tensor:
+        """``T_k`` ``(K, m_e, m_e)``: element-force tangents ``df = dreach T_k`` of ``K`` kicks with element
+        stiffnesses ``stiffness`` ``(K, m_e)``; through the condensation ``dd = dreach (I + G B_k)^-T``."""
+        maps = torch.diag_embed(stiffness)
         if self.condensed:
             eye = torch.eye(stiffness.shape[-1], dtype=stiffness.dtype)
-            dd = dd @ torch.linalg.inv(eye + self.flexibility * stiffness.unsqueeze(-2)).T
-        return dd
+            maps = torch.linalg.inv(eye + self.flexibility * stiffness.unsqueeze(-2)).transpose(-1, -2) @ maps
+        return maps
 
 
 def _modal_tangents(tangents: torch.Tensor, to_modal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -248,6 +249,12 @@ def _modal_tangents(tangents: torch.Tensor, to_modal: torch.Tensor) -> tuple[tor
         return torch.cat([to_modal, zeros]), torch.cat([zeros, to_modal])
     dx, dv = tangents.split(n, dim=-1)
     return dx @ to_modal, dv @ to_modal
+
+
+def _strictly_earlier(size: int, m_e: int, dtype: torch.dtype) -> torch.Tensor:
+    """``(size m_e, size m_e)`` mask of the entries from an earlier kick's force to a later kick's reach."""
+    kick = torch.arange(size).repeat_interleave(m_e)
+    return (kick.unsqueeze(1) < kick.unsqueeze(0)).to(dtype)
 
 
 def _propagate_tangents(
@@ -297,20 +304,20 @@ def _propagate_tangents(
         reach_start = u @ reach_kicked
         if u_fixed.shape[1]:
             reach_start += u_fixed @ reach_map[~kicked]
-        interaction = update @ reach_kicked
-        forces = torch.empty(m, size * m_e, dtype=u.dtype)
-        for j in range(size):
-            columns = slice(j * m_e, (j + 1) * m_e)
-            reach = reach_start[:, columns]
-            if j:
-                reach = reach + forces[:, : j * m_e] @ interaction[: j * m_e, columns]
-            k_stiffness = stiffness[start + j]
-            if forcing is None:
-                forces[:, columns] = kick.tangent_deformation(reach, k_stiffness) * k_stiffness
-            else:
-                direct = forcing[start + j]
-                forces[:, columns] = kick.tangent_deformation(reach - kick.flexibility_effect(direct),
-                                                              k_stiffness) * k_stiffness + direct
+        # Kick j's element forces are f_j = (r_j + sum_{i<j} f_i I_ij - e_j) T_j + d_j: r_j its reach
+        # from U_s, I_ij = G_i M_j, T_j the tangent stiffness through the condensation, e_j, d_j
+        # the forcing's (zero without). With F = [f_1 .. f_b] that is F (I - I_< T) = (R - E) T + D,
+        # a unit upper-triangular system: one solve per block instead of one pass per kick.
+        strict = (update @ reach_kicked) * _strictly_earlier(size, m_e, u.dtype)
+        transfer = torch.block_diag(*kick.tangent_force_maps(stiffness[block]))
+        system = torch.eye(size * m_e, dtype=u.dtype) - strict @ transfer
+        if forcing is None:
+            rhs = reach_start @ transfer
+        else:
+            direct = forcing[block].permute(1, 0, 2).reshape(m, size * m_e)
+            rhs = (reach_start - kick.flexibility_effect(direct.reshape(m, size, m_e)).reshape(m, size * m_e)) \
+                @ transfer + direct
+        forces = torch.linalg.solve_triangular(system, rhs, upper=True, left=False, unitriangular=True)
         u.addmm_(forces, update)
     u_full[:, kicked] = u
     cos, sin_over, omega_sin = _rotation(omega, float(times[-1]))
@@ -486,8 +493,9 @@ class ModalSplittingIntegrator(AbstractIntegrator):
                                              torch.stack(stiffnesses), forcing)
                 if kick.condensed:
                     direct = torch.zeros_like(dq[:, : len(data.elements)]) if forcing is None else forcing[-1]
-                    dd = kick.tangent_deformation(dq @ data.coupling.T - kick.flexibility_effect(direct), stiffness)
-                    dq = dq - (dd * stiffness + direct) @ kick.response
+                    reach = dq @ data.coupling.T - kick.flexibility_effect(direct)
+                    forces = reach @ kick.tangent_force_maps(stiffness.unsqueeze(0))[0] + direct
+                    dq = dq - forces @ kick.response
                 images = torch.cat([dq @ data.shapes.T, dp @ data.shapes.T], dim=-1)
         states = torch.stack(outputs)
         if not bool(torch.isfinite(states).all()) or (images is not None and not bool(torch.isfinite(images).all())):
