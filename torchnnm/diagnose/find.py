@@ -41,6 +41,12 @@ class BandSummary:
     damping_trend: float
     sensor: str
 
+    def as_dict(self) -> dict[str, Any]:
+        """The report's ``bands`` / ``frf_bands`` entry."""
+        return {"band_hz": list(self.band_hz), "mode": self.mode, "kind": self.kind, "sensor": self.sensor,
+                "freq_shift_trend_per_log_amplitude": self.frequency_trend,
+                "damping_trend_per_log_amplitude": self.damping_trend}
+
 
 def affected_band(bands: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
     """The report band that carries the discrepancy: amplitude-dependent first, then the steepest trend."""

@@ -232,6 +232,11 @@ def _frf_band(frf_runs: Sequence[FrfRun], config: DiagnoseConfig) -> tuple[float
     return config.band or (float(lines.min()), float(lines.max()))
 
 
+def _report_rows(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Find rows for the report: without the internal ``amplitude`` key."""
+    return [{k: v for k, v in d.items() if k != "amplitude"} for d in records]
+
+
 def _check_locations(locations: Sequence | None, model: StructuralModel, model_path: Path) -> None:
     """Refuse candidate locations that name DOFs the model does not have (before any data is read)."""
     for entry in locations or ():
@@ -523,7 +528,7 @@ def diagnose(
                      "noise_floor": None} for r, b, a in zip(frf_runs, frf_gaps_before, frf_gaps_after)]
     floors = [f for f in noise if f is not None]
     report = {
-        "discrepancies": [{k: v for k, v in d.items() if k != "amplitude"} for d in discrepancies],
+        "discrepancies": _report_rows(discrepancies),
         "effect": effect,
         "ties": [_candidate_entry(c, residual_of.gap) for c in ties],
         "not_separated": [twin] if (twin := even_term.untested_twin(effect, even_not_made)) else [],
@@ -546,15 +551,11 @@ def diagnose(
                        "gap_after": subset_gap(gaps_after, frf_gaps_after, "estimation")},
         "runs": run_entries,
         "excitation": excitation.as_dict() if excitation else None,
-        "bands": [{"band_hz": list(s.band_hz), "mode": s.mode, "kind": s.kind, "sensor": s.sensor,
-                   "freq_shift_trend_per_log_amplitude": s.frequency_trend,
-                   "damping_trend_per_log_amplitude": s.damping_trend} for s in bands],
-        "discrepancies_after": [{k: v for k, v in d.items() if k != "amplitude"} for d in after_discrepancies],
-        "frf_discrepancies": [{k: v for k, v in d.items() if k != "amplitude"} for d in frf_discrepancies],
-        "frf_discrepancies_after": [{k: v for k, v in d.items() if k != "amplitude"} for d in frf_after_discrepancies],
-        "frf_bands": [{"band_hz": list(s.band_hz), "mode": s.mode, "kind": s.kind, "sensor": s.sensor,
-                       "freq_shift_trend_per_log_amplitude": s.frequency_trend,
-                       "damping_trend_per_log_amplitude": s.damping_trend} for s in frf_bands],
+        "bands": [s.as_dict() for s in bands],
+        "discrepancies_after": _report_rows(after_discrepancies),
+        "frf_discrepancies": _report_rows(frf_discrepancies),
+        "frf_discrepancies_after": _report_rows(frf_after_discrepancies),
+        "frf_bands": [s.as_dict() for s in frf_bands],
         "localisation": localisation,
         "linear_calibration": None if calibration is None else {
             **calibration.as_dict(model), "used": (("the nonlinear effect was fitted on the calibrated model"
