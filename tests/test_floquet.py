@@ -116,3 +116,18 @@ def test_an_orbit_that_is_not_at_its_turning_point_takes_the_full_route():
     assert not result.half_size
     np.testing.assert_allclose(np.sort(np.angle(result.multipliers)), np.sort(np.angle(point.floquet.multipliers)),
                                atol=1e-6)
+
+
+def test_a_brake_orbit_whose_half_size_drift_exceeds_drift_tol_is_judged_on_the_full_route():
+    """A perturbed monodromy (as one kept from the last Newton iterate, only larger): the half-size
+    drift is first order in the perturbation, so such a point gets the full route's analysis."""
+    model = load_model(example_path("twodof"))
+    points, continuation = _branch(model, 1, energy_max=2.0)
+    point = points[-1]
+    family = point.tangent[:-1] * continuation.scaling.state
+    noise = torch.randn(point.monodromy.shape, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    perturbed = point.monodromy + 1e-3 * noise
+    result = floquet_analysis(model, point.z0, perturbed, family)
+    full = floquet_analysis(model, point.z0, perturbed, family, FloquetConfig(brake_orbits=False))
+    assert not result.half_size and result.trivial_drift == full.trivial_drift > FloquetConfig().drift_tol
+    np.testing.assert_array_equal(result.multipliers, full.multipliers)

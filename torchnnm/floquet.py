@@ -73,7 +73,8 @@ class FloquetResult:
     n_positive, n_negative, n_complex : multipliers off the circle that are real > 0, real < 0,
         and complex (Krein quadruplets); changes of these counts are bp, pd and ns events
     reliable : ``trivial_drift <= drift_tol``; when False no event is reported here
-    half_size : whether the brake-orbit route (module docstring) gave the multipliers
+    half_size : whether the brake-orbit route (module docstring) gave the multipliers (a brake
+        orbit whose half-size drift exceeds ``drift_tol`` is analysed on the full route)
     """
 
     multipliers: np.ndarray
@@ -130,7 +131,10 @@ def floquet_analysis(
     half_size = config.brake_orbits and is_brake_orbit(model, z0, flow_direction[model.n_dofs:])
     if half_size:
         multipliers, trivial, drift = _brake_multipliers(model, monodromy, flow_direction)
-    else:
+        # its drift reacts more strongly than the full route's to a monodromy kept from the last
+        # iterate (2-DOF Duffing pair: 1.0e-4 against 1.6e-5): the full route judges such a point
+        half_size = drift <= config.drift_tol
+    if not half_size:
         multipliers, trivial, drift = _deflated_multipliers(model, monodromy, family_direction, flow_direction)
     order = np.lexsort((np.abs(multipliers), np.angle(multipliers)))
     multipliers = multipliers[order]
