@@ -320,6 +320,8 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="Write the aircraft hidden-effect case (module docstring).")
     parser.add_argument("--out", required=True, type=Path, help="folder for the case (created)")
     args = parser.parse_args(argv)
+    if args.out.exists() and any(args.out.iterdir()):
+        parser.error(f"--out {args.out} is not empty: choose a new folder (nothing is overwritten)")
     case = build_case(args.out)
     print(f"{case.campaign_path}: wing torsion = mode {case.torsion_mode} ({case.frequencies[case.torsion_mode - 1]:.3f} "
           f"Hz), levels {', '.join(f'{level:.1f}' for level in case.levels)} N, {len(case.locations)} candidate locations")
