@@ -79,6 +79,23 @@ class AbstractIntegrator(abc.ABC):
     ) -> Propagation:
         """Integrate over ``[0, period]`` [s]; see the module docstring for the contract."""
 
+    def half_period_steps(self, model: StructuralModel, period: float) -> int | None:
+        """Steps of this integrator's map over half of ``period`` [s]; ``None`` for adaptive ones."""
+        return None
+
+    def propagate_half(
+        self,
+        model: StructuralModel,
+        z0: torch.Tensor,
+        period: float,
+        *,
+        tangents: torch.Tensor | None = None,
+        fractions: Sequence[float] = (1.0,),
+    ) -> Propagation:
+        """Integrate over ``[0, period / 2]`` with the map used over the whole ``period`` [s];
+        ``fractions`` are of the half period. Default: :meth:`propagate` over ``period / 2``."""
+        return self.propagate(model, z0, 0.5 * period, tangents=tangents, fractions=fractions)
+
     def period_derivative(self, model: StructuralModel, z0: torch.Tensor, period: float) -> torch.Tensor:
         """``dz(T)/dT`` ``(2n,)`` of this integrator's map at ``(z0, period)``, for derivatives that
         must be those of the discrete map (:mod:`torchnnm.sensitivity`). Default: the end velocity

@@ -391,6 +391,23 @@ class ModalSplittingIntegrator(AbstractIntegrator):
     ) -> Propagation:
         return self._integrate(model, z0, period, tangents, fractions, ())
 
+    def half_period_steps(self, model: StructuralModel, period: float) -> int:
+        """Half of :meth:`step_count`, rounded up: a brake orbit's half period is stepped exactly as
+        its first half in a whole period of twice as many steps."""
+        return math.ceil(self.step_count(model, period) / 2)
+
+    def propagate_half(
+        self,
+        model: StructuralModel,
+        z0: torch.Tensor,
+        period: float,
+        *,
+        tangents: torch.Tensor | None = None,
+        fractions: Sequence[float] = (1.0,),
+    ) -> Propagation:
+        return self._integrate(model, z0, 0.5 * period, tangents, fractions, (),
+                               steps=self.half_period_steps(model, period))
+
     def period_derivative(self, model: StructuralModel, z0: torch.Tensor, period: float) -> torch.Tensor:
         """``dz(T)/dT`` of the map at its step count for ``period``, by a central difference in ``T``
         (relative step 1e-6) at that fixed count: the splitting's map differs from the flow by its
