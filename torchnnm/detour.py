@@ -197,4 +197,4 @@ def relax_detuning(
 
 def _problem_of(problem: ShootingProblem, model: StructuralModel) -> ShootingProblem:
     """``problem`` with another model (same integrator, phase condition and sample fractions)."""
-    return ShootingProblem(Flow(model, problem.flow.integrator), problem.phase, fractions=problem.fractions)
+    return problem.with_flow(Flow(model, problem.flow.integrator))

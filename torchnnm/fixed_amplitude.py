@@ -179,7 +179,7 @@ def correct_at_amplitude(problem: ShootingProblem, amplitude: FirstHarmonicAmpli
         error = abs(value - target)
         residual = evaluation.relative_residual
         if residual <= tol and abs(value - target) <= tol * target:
-            return AmplitudeCorrection(z, t, evaluation.flow.monodromy, value, iteration, residual)
+            return AmplitudeCorrection(z, t, evaluation.monodromy, value, iteration, residual)
         if iteration == max_iterations:
             break
         jacobian = torch.cat([evaluation.jacobian, gradient.unsqueeze(0)])

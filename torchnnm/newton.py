@@ -117,14 +117,15 @@ class CorrectionResult:
 def scaled_jacobian(evaluation: ShootingEvaluation, scaling: UnknownScaling) -> torch.Tensor:
     """Jacobian of ``[H / s; h / |dh|]`` with respect to ``y / scale``, ``(2n + 1, 2n + 1)``."""
     size = evaluation.z0.shape[0]
-    row_scale = torch.cat([scaling.state, evaluation.jacobian[size, :size].norm().reshape(1)])
+    row_scale = torch.cat([evaluation.row_scale(scaling.state), evaluation.jacobian[size, :size].norm().reshape(1)])
     return evaluation.jacobian * scaling.vector.unsqueeze(0) / row_scale.unsqueeze(1)
 
 
 def _scaled_residual(evaluation: ShootingEvaluation, scaling: UnknownScaling) -> torch.Tensor:
     size = evaluation.z0.shape[0]
     phase_norm = evaluation.jacobian[size, :size].norm()
-    return torch.cat([evaluation.residual / scaling.state, (evaluation.phase / phase_norm).reshape(1)])
+    return torch.cat([evaluation.residual / evaluation.row_scale(scaling.state),
+                      (evaluation.phase / phase_norm).reshape(1)])
 
 
 def _moore_penrose_solve(

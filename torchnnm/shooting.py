@@ -19,6 +19,8 @@ Phase conditions
 from __future__ import annotations
 
 import abc
+import enum
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
@@ -91,6 +93,13 @@ class OrthogonalPhase(AbstractPhaseCondition):
         return OrthogonalPhase.at(z0, model)
 
 
+class ResidualRows(enum.Enum):
+    """What the ``2n`` residual rows of a shooting evaluation hold, and so how they are scaled."""
+
+    STATE = "state"        # z(T) - z0: displacements then velocities
+    VELOCITIES = "velocities"  # [v0; 2 v(T/2)] of brake shooting (torchnnm.brake_shooting)
+
+
 @dataclass(frozen=True)
 class ShootingEvaluation:
     """Residuals and Jacobian of the augmented shooting problem at ``(z0, period)``.
@@ -98,9 +107,13 @@ class ShootingEvaluation:
     Attributes
     ----------
     z0 : (2n,) initial state;  period : [s]
-    residual : (2n,) ``H = z(T) - z0``;  phase : 0-d ``h(z0)``
-    jacobian : (2n + 1, 2n + 1) ``[[Phi - I, g(z(T))], [dh/dz0, 0]]`` (seed Eq. 8 matrix)
+    residual : (2n,) ``H = z(T) - z0`` (or ``[v0; 2 v(T/2)]``, see ``rows``);  phase : 0-d ``h(z0)``
+    jacobian : (2n + 1, 2n + 1) ``[[dH/dz0, dH/dT], [dh/dz0, 0]]`` (seed Eq. 8 matrix:
+        ``dH/dz0 = Phi - I``, ``dH/dT = g(z(T))``)
     flow : the underlying :class:`~torchnnm.flow.FlowResult` (monodromy, samples, work)
+    rows : what the residual rows hold
+    half_map : (2n, 2n) ``N = dz(T/2)/dz0`` of a brake evaluation, from which :attr:`monodromy`
+        is assembled; ``None`` otherwise
     """
 
     z0: torch.Tensor
@@ -109,11 +122,42 @@ class ShootingEvaluation:
     phase: torch.Tensor
     jacobian: torch.Tensor
     flow: FlowResult
+    rows: ResidualRows = ResidualRows.STATE
+    half_map: torch.Tensor | None = None
 
     @property
     def relative_residual(self) -> float:
         """``||H|| / ||z0||``, the seed's convergence measure."""
         return float(self.residual.norm() / self.z0.norm().clamp_min(torch.finfo(self.z0.dtype).tiny))
+
+    @functools.cached_property
+    def monodromy(self) -> torch.Tensor:
+        """``Phi = dz(T)/dz0`` ``(2n, 2n)``: the flow's, or for a brake orbit ``R N^-1 R N``
+        (:mod:`torchnnm.brake_shooting`), assembled on first use."""
+        if self.flow.monodromy is not None:
+            return self.flow.monodromy
+        if self.half_map is None:
+            raise ValueError("this evaluation was integrated without tangents: it has no monodromy")
+        return monodromy_of_brake_orbit(self.half_map)
+
+    def row_scale(self, state_scale: torch.Tensor) -> torch.Tensor:
+        """Scale ``(2n,)`` of the residual rows from that of the state ``(2n,)``."""
+        if self.rows is ResidualRows.STATE:
+            return state_scale
+        velocities = state_scale[state_scale.shape[0] // 2:]
+        return torch.cat([velocities, velocities])
+
+
+def monodromy_of_brake_orbit(half_map: torch.Tensor) -> torch.Tensor:
+    """``Phi = R N^-1 R N`` ``(2n, 2n)`` from the half-period map ``N`` ``(2n, 2n)`` of a brake
+    orbit of a reversible map (``R`` reverses velocities; the second half is the first one run
+    backwards and mirrored)."""
+    n = half_map.shape[0] // 2
+    reversed_map = half_map.clone()
+    reversed_map[n:] = -reversed_map[n:]                        # R N
+    phi = torch.linalg.solve(half_map, reversed_map)          # N^-1 R N
+    phi[n:] = -phi[n:]
+    return phi
 
 
 class ShootingProblem:
@@ -132,7 +176,15 @@ class ShootingProblem:
 
     def with_phase(self, phase: AbstractPhaseCondition) -> ShootingProblem:
         """The same problem with another phase condition."""
-        return ShootingProblem(self.flow, phase, fractions=self.fractions)
+        return type(self)(self.flow, phase, fractions=self.fractions)
+
+    def with_flow(self, flow: Flow) -> ShootingProblem:
+        """The same problem on another flow (another model or integrator)."""
+        return type(self)(flow, self.phase, fractions=self.fractions)
+
+    def with_fractions(self, fractions: Sequence[float]) -> ShootingProblem:
+        """The same problem sampling the orbit at other ``fractions`` of the period."""
+        return type(self)(self.flow, self.phase, fractions=fractions)
 
     def evaluate(self, z0: torch.Tensor, period: float, *,
                  jacobian_of: ShootingEvaluation | None = None) -> ShootingEvaluation:

@@ -156,7 +156,7 @@ class Continuation:
     ) -> None:
         fractions = harmonic_fractions(config.max_harmonic)
         if problem.fractions != fractions:
-            problem = ShootingProblem(problem.flow, problem.phase, fractions=fractions)
+            problem = problem.with_fractions(fractions)
         self.problem = problem
         self.config = config
         self.stop_reason: str | None = None
@@ -318,7 +318,7 @@ class Continuation:
             raise ValueError(f"mode {event.mode} of the event is not watched on this branch")
         position = int(np.flatnonzero(watch.numbers == event.mode)[0])
         at_event = self.problem.evaluate(event.z0, event.period)
-        sine, cosine = watch.rotation(at_event.flow.monodromy)
+        sine, cosine = watch.rotation(at_event.monodromy)
         theta = math.atan2(float(sine[position]), float(cosine[position]))
         ratio = round(float(watch.freq_hz[position]) * event.period)
         period = event.period * ratio / (ratio + theta / (2.0 * math.pi))
@@ -482,7 +482,7 @@ class Continuation:
         harmonic = self._harmonic(evaluation)
         floquet = None
         if self.config.detection.enabled and with_floquet:
-            floquet = floquet_analysis(self.problem.model, evaluation.z0, evaluation.flow.monodromy,
+            floquet = floquet_analysis(self.problem.model, evaluation.z0, evaluation.monodromy,
                                        tangent[:-1] * scaling.state, self.config.floquet,
                                        flow_direction=evaluation.flow.velocity_end)
         return BranchPoint(
@@ -497,7 +497,7 @@ class Continuation:
             step_size=ds,
             arclength=arclength,
             tangent=tangent,
-            monodromy=evaluation.flow.monodromy,
+            monodromy=evaluation.monodromy,
             n_rhs_evals=spent,
             rejected_steps=rejected,
             floquet=floquet,
