@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from torchnnm.brake_shooting import BrakeShootingProblem
 from torchnnm.continuation import Continuation, ContinuationConfig, linear_mode_start
 from torchnnm.continuation.config import StopConfig
 from torchnnm.elements import CubicSpring
@@ -119,6 +120,8 @@ def main() -> None:
     parser.add_argument("--tongue-points", type=int, default=10, help="points followed along the tongue")
     parser.add_argument("--without-stability", action="store_true",
                         help="also time the backbone and tongue without stability analysis")
+    parser.add_argument("--shooting", choices=("brake", "whole"), default="brake",
+                        help="half-period shooting of brake orbits (torchnnm.brake_shooting) or whole-period")
     parser.add_argument("--skip-breakdown", action="store_true",
                         help="only the continuation runs and the accuracy check (items 4 and 5)")
     args = parser.parse_args()
@@ -141,7 +144,9 @@ def main() -> None:
     print(f"3:1 tongue expected where 3 f meets mode {tongue_mode} ({3 * tongue_hz:.3f} Hz), "
           f"i.e. near {tongue_hz:.4f} Hz")
     start = linear_mode_start(model, mode)
-    problem = ShootingProblem(Flow(model, integrator), VelocityPhase(start.phase_dof, model.n_dofs))
+    shooting = BrakeShootingProblem if args.shooting == "brake" else ShootingProblem
+    problem = shooting(Flow(model, integrator), VelocityPhase(start.phase_dof, model.n_dofs))
+    print(f"shooting: {args.shooting}")
     results = {}
     for detection in (False, True) if args.without_stability else (True,):
         # a converged point keeps the Jacobian of its last iterate when that was within sqrt(tol)
