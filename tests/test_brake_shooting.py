@@ -123,3 +123,32 @@ def test_the_same_steps_locate_the_same_events(tmp_path):
         events[name] = [e for p in Continuation(problem, start.z0, start.period, config) for e in p.events]
     assert [(e.type, e.mode) for e in events["brake"]] == [(e.type, e.mode) for e in events["whole"]] == [("bp", 2)]
     assert abs(events["brake"][0].energy / events["whole"][0].energy - 1) < 1e-6
+
+
+def test_cli_brake_backbone_and_its_tongues_match_whole_period_shooting(tmp_path, capsys):
+    """``torchnnm backbone --shooting brake`` on the narrow 3:1 model with its two switched
+    tongues (shot over the whole period): the same points as ``--shooting whole`` to the
+    integrator's accuracy, the same event, and a stored brake branch is not resumed as a
+    whole-period one."""
+    from test_resonance import NARROW
+    from torchnnm.branch import read_branch
+    from torchnnm.cli import main
+    from torchnnm.events import read_event_store
+
+    (tmp_path / "narrow.toml").write_text(NARROW)
+    command = ["backbone", str(tmp_path / "narrow.toml"), "--mode", "1", "--energy-max", "0.06",
+               "--follow-tongues", "--tongue-points", "6", "--rtol", "1e-10", "--quiet"]
+    for shooting in ("whole", "brake"):
+        assert main([*command, "--shooting", shooting, "--out", str(tmp_path / shooting)]) == 0
+    assert read_branch(tmp_path / "brake").meta["shooting"] == "brake"
+    for folder in ("", "tongue_1", "tongue_2"):
+        whole, brake = read_branch(tmp_path / "whole" / folder), read_branch(tmp_path / "brake" / folder)
+        assert len(brake) == len(whole) >= 6
+        np.testing.assert_allclose(brake.freq_hz, whole.freq_hz, rtol=1e-9, err_msg=folder)
+        np.testing.assert_allclose(brake.energy, whole.energy, rtol=1e-7, err_msg=folder)
+    events = [read_event_store(tmp_path / shooting) for shooting in ("whole", "brake")]
+    assert [e.type for e in events[0]] == [e.type for e in events[1]] == ["bp"]
+    np.testing.assert_allclose(events[1][0].energy, events[0][0].energy, rtol=1e-6)
+    capsys.readouterr()
+    assert main([*command, "--shooting", "whole", "--out", str(tmp_path / "brake"), "--resume"]) != 0
+    assert "holds a branch with shooting='brake', this run asks for shooting='whole'" in capsys.readouterr().err

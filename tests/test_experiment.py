@@ -48,6 +48,7 @@ def test_config_is_resolved_with_defaults(config_path):
     config = load_experiment(config_path)
     assert config.model_path == (config_path.parent / "model.toml").resolve()
     assert config.modes == (1, 2) and config.phase == "velocity" and config.seed == 0
+    assert config.shooting == "whole" and load_experiment(config_path, ["experiment.shooting=brake"]).shooting == "brake"
     assert config.continuation.step.ds == 0.1 and config.continuation.step.ds_max == 0.25
     assert config.continuation.stop.max_points == 3 and math.isinf(config.continuation.stop.energy_max)
     assert [b.name for b in config.branches()] == ["mode1_k3=0.5", "mode1_k3=2", "mode2_k3=0.5", "mode2_k3=2"]
@@ -92,6 +93,7 @@ def test_sweep_variants_change_only_the_swept_parameter(config_path):
     ((), ["continuation.ds_max=fast"], "continuation.ds_max (from --set)", "must be a number"),
     ((), ["continuation.dsmax=0.1"], "--set continuation.dsmax", "unknown key"),
     ((), ["integrator.order=5"], "integrator.order (from --set)", "unknown option"),
+    ((), ["experiment.shooting=half"], "experiment.shooting (from --set)", "one of 'whole', 'brake'"),
     ((), ["ds_max=0.1"], "--set ds_max=0.1", "TABLE.KEY=VALUE"),
 ])
 def test_bad_config_names_file_and_key(config_path, edit, overrides, key, words):

@@ -109,7 +109,7 @@ def run_branch(task: BranchTask) -> BranchOutcome:
     try:
         result = compute_branch(
             experiment.build_model(spec.value), mode=spec.mode, config=experiment.continuation,
-            integrator=experiment.make_integrator(), phase=experiment.phase,
+            integrator=experiment.make_integrator(), phase=experiment.phase, shooting=experiment.shooting,
             energy_start=experiment.energy_start, out=directory, on_point=logger, resume=resume,
         )
         stop_reason = result.stop_reason

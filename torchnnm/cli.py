@@ -80,6 +80,9 @@ def _build_parser() -> argparse.ArgumentParser:
                           help="branch-jumping guard: largest tangent turn per step [deg]")
     backbone.add_argument("--phase", choices=("velocity", "orthogonal"), default="velocity",
                           help="phase condition: velocity (v_j(0)=0) or orthogonal (general, any periodic orbit)")
+    backbone.add_argument("--shooting", choices=("whole", "brake"), default="whole",
+                          help="whole: residual z(T) - z0, any periodic orbit; brake: [v(0); v(T/2)] on half the "
+                               "period, for orbits that start at rest (backbones), cheaper")
     backbone.add_argument("--integrator", default=None,
                           help="integrator name from the registry: fixed_dopri8 (default), torchdiffeq, modal_splitting")
     backbone.add_argument("--method", default="dopri8", help="torchdiffeq method (dopri8, dopri5, rk4, ...)")
@@ -245,7 +248,8 @@ def _run_backbone(args: argparse.Namespace) -> int:
                                 phase=args.phase, energy_start=args.energy_start, out=args.out,
                                 on_point=each_point if hooks else None, resume=args.resume,
                                 follow_tongues=args.tongue_points if args.follow_tongues else 0,
-                                overwrite=args.overwrite, sensitivities=args.sensitivities)
+                                overwrite=args.overwrite, sensitivities=args.sensitivities,
+                                shooting=args.shooting)
         stop_reason = result.stop_reason
     finally:
         board.close()

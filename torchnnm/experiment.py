@@ -7,6 +7,7 @@ Example (``experiments/twodof_fep.toml``)::
     model = "twodof"            # model TOML, relative to this file, or a built-in example name
     modes = [1, 2]
     phase = "velocity"          # or "orthogonal"
+    shooting = "whole"          # or "brake": half-period shooting of orbits that start at rest
     seed = 0
 
     [continuation]              # step-size rule and controller settings (ds, ds_min, ds_max, ...)
@@ -122,6 +123,7 @@ class ExperimentConfig:
     """A validated experiment; build it with :func:`load_experiment`.
 
     source : the config file;  model_path : the model TOML;  modes : 1-based mode numbers
+    phase, shooting : phase condition and shooting residual (:func:`~torchnnm.nnm.compute_branch`)
     energy_start : energy of each branch's first point [J] (``None``: the automatic start)
     overrides : the ``--set`` assignments (``"TABLE.KEY=VALUE"``) applied, in order
     """
@@ -131,6 +133,7 @@ class ExperimentConfig:
     model_path: Path
     modes: tuple[int, ...]
     phase: Literal["velocity", "orthogonal"]
+    shooting: Literal["whole", "brake"]
     energy_start: float | None
     seed: int
     continuation: ContinuationConfig
@@ -163,7 +166,7 @@ class ExperimentConfig:
         continuation = self.continuation
         tables: dict[str, Any] = {
             "experiment": {"name": self.name, "model": str(self.model_path), "modes": list(self.modes),
-                           "phase": self.phase, "energy_start": self.energy_start, "seed": self.seed},
+                           "phase": self.phase, "shooting": self.shooting, "energy_start": self.energy_start, "seed": self.seed},
             "continuation": {**_as_plain(continuation.step), **{
                 f.name: _as_plain(getattr(continuation, f.name))
                 for f in dataclasses.fields(continuation) if f.name not in _nested_fields()}},
@@ -298,7 +301,8 @@ def _schema() -> dict[str, dict[str, Any]]:
     continuation_hints = typing.get_type_hints(ContinuationConfig)
     schema: dict[str, dict[str, Any]] = {
         "experiment": {"name": str, "model": str, "modes": tuple[int, ...],
-                       "phase": Literal["velocity", "orthogonal"], "energy_start": float, "seed": int},
+                       "phase": Literal["velocity", "orthogonal"], "shooting": Literal["whole", "brake"],
+                       "energy_start": float, "seed": int},
         "continuation": {**typing.get_type_hints(StepSizeConfig), **{
             name: hint for name, hint in continuation_hints.items() if name not in _nested_fields()}},
         "sweep": {"parameter": str, "values": tuple[float, ...]},
@@ -365,6 +369,7 @@ def _build(reader: _Reader, document: Mapping[str, Any]) -> ExperimentConfig:
                       ("name", str, path.stem), ("model", str, dataclasses.MISSING),
                       ("modes", schema["experiment"]["modes"], dataclasses.MISSING),
                       ("phase", schema["experiment"]["phase"], "velocity"),
+                      ("shooting", schema["experiment"]["shooting"], "whole"),
                       ("energy_start", float, None), ("seed", int, 0)]}
     if not experiment["modes"] or any(m < 1 for m in experiment["modes"]):
         raise reader.fail("experiment", "modes", f"must be a non-empty list of mode numbers >= 1, got "
@@ -397,7 +402,7 @@ def _build(reader: _Reader, document: Mapping[str, Any]) -> ExperimentConfig:
         raise reader.fail("batch", key, f"need workers >= 0 and threads >= 1, got {getattr(batch, key)}")
     return ExperimentConfig(
         source=path, name=experiment["name"], model_path=_model_path(reader, experiment["model"]),
-        modes=experiment["modes"], phase=experiment["phase"], energy_start=experiment["energy_start"],
+        modes=experiment["modes"], phase=experiment["phase"], shooting=experiment["shooting"], energy_start=experiment["energy_start"],
         seed=experiment["seed"], continuation=continuation, integrator_name=integrator_name,
         integrator_options=integrator_options, sweep=sweep, output=output, batch=batch,
     )

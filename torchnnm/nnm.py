@@ -31,11 +31,16 @@ from .fingerprint import fingerprint_changes, model_fingerprint
 from .newton import NewtonConfig, UnknownScaling
 from .events import EVENT_STORE, read_event_store, read_events_csv, write_event_store, write_events_csv
 from .plotting import CloseUp, FepCurve, FepMarker, plot_fep
+from .brake_shooting import BrakeShootingProblem
 from .shooting import AbstractPhaseCondition, OrthogonalPhase, ShootingProblem, VelocityPhase
 from .tongue_lock import TongueLock
 from .tongues import StoredTongue, SwitchedBranch, follow_branch_points, resonance_ratio
 
 PhaseName = Literal["velocity", "orthogonal"]
+ShootingName = Literal["whole", "brake"]
+"""``whole``: the residual ``z(T) - z0`` (any periodic orbit); ``brake``: ``[v0; 2 v(T/2)]`` on half
+the period (:mod:`torchnnm.brake_shooting`), for orbits that start at rest (one evaluation of
+the 548-DOF aircraft: 0.64 s against 1.09 s)."""
 
 
 @dataclass(frozen=True)
@@ -107,6 +112,15 @@ def make_phase(
     raise ValueError(f"phase must be 'velocity' or 'orthogonal', got {name!r}")
 
 
+def make_problem(name: ShootingName, flow: Flow, phase: AbstractPhaseCondition) -> ShootingProblem:
+    """Shooting problem by name (:data:`ShootingName`)."""
+    if name == "whole":
+        return ShootingProblem(flow, phase)
+    if name == "brake":
+        return BrakeShootingProblem(flow, phase)
+    raise ValueError(f"shooting must be 'whole' or 'brake', got {name!r}")
+
+
 #: Per-point CSV columns after the core ones; ``nan`` where Floquet analysis is disabled.
 #: ``event`` lists the types of the events located since the previous point (space-separated).
 STABILITY_COLUMNS = ("stable", "event", "max_abs_multiplier", "trivial_drift", "n_events")
@@ -135,9 +149,9 @@ def _with_floquet(state: ContinuationState, model: StructuralModel,
     return replace(state, point=replace(point, floquet=floquet))
 
 
-def _branch_meta(model: StructuralModel, mode: int, phase: str, integrator: AbstractIntegrator,
+def _branch_meta(model: StructuralModel, mode: int, phase: str, shooting: str, integrator: AbstractIntegrator,
                  newton: NewtonConfig) -> dict:
-    return {"model": model.name, "mode": mode, "phase": phase, "n_dofs": model.n_dofs,
+    return {"model": model.name, "mode": mode, "phase": phase, "shooting": shooting, "n_dofs": model.n_dofs,
             "dof_labels": list(model.dof_labels), "integrator": repr(integrator),
             "fingerprint": {**model_fingerprint(model), "integrator": repr(integrator),
                             "newton": repr(newton)},
@@ -145,8 +159,9 @@ def _branch_meta(model: StructuralModel, mode: int, phase: str, integrator: Abst
 
 
 def _check_resumable(out: Path, stored_meta: dict, meta: dict) -> None:
-    stored = {"sensitivities": [], **stored_meta}  # stores from before sensitivities had none
-    for key in ("model", "mode", "phase", "n_dofs", "sensitivities"):
+    # stores from before sensitivities and brake shooting had none and shot over the whole period
+    stored = {"sensitivities": [], "shooting": "whole", **stored_meta}
+    for key in ("model", "mode", "phase", "shooting", "n_dofs", "sensitivities"):
         if key in stored and stored[key] != meta[key]:
             raise ValueError(
                 f"{out}: cannot resume: the folder holds a branch with {key}={stored[key]!r}, "
@@ -211,6 +226,7 @@ def compute_branch(
     start: StartGuess | None = None,
     overwrite: bool = False,
     sensitivities: Sequence[str] = (),
+    shooting: ShootingName = "whole",
 ) -> BranchResult:
     """Continue the NNM branch of linear mode ``mode`` (1-based) until a stop criterion.
 
@@ -239,6 +255,11 @@ def compute_branch(
     point then gets a column ``dfreq_d_<name>``, the derivative of its frequency at fixed energy
     [Hz per unit of the parameter] (:class:`~torchnnm.sensitivity.BranchSensitivity`; tongues do
     not get them).
+
+    ``shooting = "brake"`` shoots on half the period (:data:`ShootingName`): it finds the orbits
+    that start at rest (the backbones; the tongues entered by continuing the branch) at less cost.
+    Branches switched onto at located events (``follow_tongues``) are shot over the
+    whole period, as they need not be of that symmetry.
     """
     from .sensitivity import BranchSensitivity
 
@@ -255,8 +276,8 @@ def compute_branch(
     elif energy_start is not None or start.mode != mode:
         raise ValueError(f"start: give either energy_start or a start orbit of mode {mode}, "
                          f"not energy_start={energy_start} with a start of mode {start.mode}")
-    problem = ShootingProblem(Flow(model, integrator), make_phase(phase, start, model))
-    meta = {**_branch_meta(fingerprinted, mode, phase, integrator, config.newton), "left_out": list(left_out),
+    problem = make_problem(shooting, Flow(model, integrator), make_phase(phase, start, model))
+    meta = {**_branch_meta(fingerprinted, mode, phase, shooting, integrator, config.newton), "left_out": list(left_out),
             "sensitivities": list(sensitivity.names) if sensitivity else []}
     columns = STABILITY_COLUMNS + (sensitivity.columns if sensitivity else ())
     writer, state, n_resumed, watch_origin, stored_events = None, None, 0, None, []
@@ -314,6 +335,8 @@ def compute_branch(
         events = stored_events + [event for point in points for event in point.events]
         if tongue_ratios is not None:
             events = [e for e in events if e.mode is not None and resonance_ratio(model, e) in tongue_ratios]
+        if isinstance(continuation.problem, BrakeShootingProblem):  # switched branches need not start at rest
+            continuation.problem = continuation.problem.whole_period()
         tongues = list(_follow_tongues(continuation, events, tongue_config or config, follow_tongues, out, meta,
                                        resume=n_resumed > 0))
     seconds = time.perf_counter() - began
