@@ -336,6 +336,10 @@ def hermite_guess(low: Probe, high: Probe, weight: float) -> torch.Tensor:
             + (3 * w2 - 2 * w3) * high.y + (w3 - w2) * length * high.tangent)
 
 
+PROBE_JUMP = 0.1
+"""Largest move of a probe from its guess by the corrector, relative to the bracket's chord."""
+
+
 def _jumped(probe: Probe, guess: torch.Tensor, low: Probe, high: Probe) -> bool:
     """Whether a corrected probe left the bracket: it moved from its guess by more than
     ``PROBE_JUMP`` of the chord between the ends, or lies beyond an end along the chord (on a
@@ -344,10 +348,6 @@ def _jumped(probe: Probe, guess: torch.Tensor, low: Probe, high: Probe) -> bool:
     length = float(chord.norm())
     along = float((probe.y - low.y) @ chord) / length**2 if length > 0.0 else 0.0
     return float((probe.y - guess).norm()) > PROBE_JUMP * length or not 0.0 <= along <= 1.0
-
-
-PROBE_JUMP = 0.1
-"""Largest move of a probe from its guess by the corrector, relative to the bracket's chord."""
 
 
 class _ProbeFailed(Exception):

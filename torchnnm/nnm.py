@@ -39,8 +39,8 @@ from .tongues import StoredTongue, SwitchedBranch, follow_branch_points, resonan
 PhaseName = Literal["velocity", "orthogonal"]
 ShootingName = Literal["whole", "brake"]
 """``whole``: the residual ``z(T) - z0`` (any periodic orbit); ``brake``: ``[v0; 2 v(T/2)]`` on half
-the period (:mod:`torchnnm.brake_shooting`), for orbits that start at rest (one evaluation of
-the 548-DOF aircraft: 0.64 s against 1.09 s)."""
+the period (:mod:`torchnnm.brake_shooting`), for orbits that start at rest (on the 548-DOF aircraft one
+evaluation costs 0.58 of a whole-period one)."""
 
 
 @dataclass(frozen=True)
