@@ -12,7 +12,7 @@ from scipy.optimize import brentq
 from floquet_references import duffing_period, duffing_quintic_period, hill_trace
 from torchnnm.continuation import Continuation, ContinuationConfig, StopConfig, linear_mode_start
 from torchnnm.elements import AbstractElement, ConnectionElement, CubicSpring
-from torchnnm.events import Probe, hermite_guess, write_events_csv
+from torchnnm.events import write_events_csv
 from torchnnm.flow import Flow
 from torchnnm.integrators import FixedStepDopri8Integrator, TorchdiffeqIntegrator
 from torchnnm.model import StructuralModel
@@ -216,27 +216,3 @@ def test_a_krein_collision_is_located_on_its_discriminant_against_the_closed_for
     assert bracket.low_probe.floquet.n_complex == 0 and bracket.high_probe.floquet.n_complex == 2
     assert abs(located - collision) <= config.locate_tol * (high - low)
     assert len(probes) < np.log2(1.0 / config.locate_tol)
-
-
-def _arc_probe(angle: float) -> Probe:
-    """A point of the unit circle with its unit tangent (counter-clockwise), as a probe."""
-    y = torch.tensor([np.cos(angle), np.sin(angle)], dtype=torch.float64)
-    tangent = torch.tensor([-np.sin(angle), np.cos(angle)], dtype=torch.float64)
-    return Probe(energy=1.0, freq_hz=1.0, period=1.0, arclength=angle, energy_slope=1.0, period_slope=0.0,
-                 floquet=None, z0=y, tangent=tangent, y=y)
-
-
-@pytest.mark.parametrize("arc", [0.4, 0.2, 0.1])
-def test_hermite_guess_on_a_circular_arc(arc):
-    """Midway along an arc of ``arc`` rad of the unit circle the chord is 1 - cos(arc / 2) ~ arc^2 / 8
-    inside; the cubic Hermite arc with tangents scaled by the chord length L = 2 sin(arc / 2) is
-    off the circle by arc^4 / 128 to leading order (at 1/2 the Hermite basis gives
-    (y0 + y1) / 2 + L (t0 - t1) / 8). Tangents against the chord (a branch point between the
-    probes) give the chord."""
-    low, high = _arc_probe(0.0), _arc_probe(arc)
-    guess = hermite_guess(low, high, 0.5)
-    assert abs(float(guess.norm()) - 1.0) == pytest.approx(arc**4 / 128, rel=0.02)
-    np.testing.assert_allclose(float(torch.atan2(guess[1], guess[0])), arc / 2, rtol=1e-12)
-    flipped = Probe(**{**high.__dict__, "tangent": -high.tangent})
-    np.testing.assert_allclose(hermite_guess(low, flipped, 0.5).numpy(), (0.5 * (low.y + high.y)).numpy(), rtol=1e-15)
-    np.testing.assert_allclose(hermite_guess(low, high, 1.0).numpy(), high.y.numpy(), rtol=1e-15)

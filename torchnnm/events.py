@@ -241,9 +241,8 @@ def locate(
     With a smooth test function that changes sign across the bracket the Illinois variant of
     regula falsi is used (superlinear); otherwise, e.g. for a symmetric double crossing, plain
     bisection on the multiplier count. ``probe_at(sigma, y, with_floquet)`` corrects the point at
-    ``sigma`` from the guess ``y`` on the cubic arc between the bracket ends (:func:`hermite_guess`;
-    ``None`` when the corrector fails; the event then keeps status ``guess``), with or without its
-    multipliers.
+    ``sigma`` from the guess ``y`` interpolated between the bracket ends (``None`` when the corrector
+    fails; the event then keeps status ``guess``), with or without its multipliers.
     """
     bracket = shrink_bracket(kind, a, b, 0.0, sigma_b, probe_at, scale=scale, config=config)
     low_probe, high_probe, status = bracket.low_probe, bracket.high_probe, bracket.status
@@ -321,37 +320,8 @@ def shrink_bracket(
     return bracket.result("guess")
 
 
-def hermite_guess(low: Probe, high: Probe, weight: float) -> torch.Tensor:
-    """The point at ``weight`` in ``[0, 1]`` of the cubic Hermite arc between two probes, in scaled
-    unknowns ``(2n + 1,)``: it passes through both with their unit tangents, scaled by the chord
-    length, so on a bending branch it lands an order closer than the chord. Where the tangents
-    do not both point along the chord (a branch point between them, where a tangent is one of two
-    null vectors), the chord itself."""
-    chord = high.y - low.y
-    length = float(chord.norm())
-    if length == 0.0 or min(float(low.tangent @ chord), float(high.tangent @ chord)) <= 0.5 * length:
-        return low.y + weight * chord
-    w2, w3 = weight * weight, weight * weight * weight
-    return ((2 * w3 - 3 * w2 + 1) * low.y + (w3 - 2 * w2 + weight) * length * low.tangent
-            + (3 * w2 - 2 * w3) * high.y + (w3 - w2) * length * high.tangent)
-
-
-PROBE_JUMP = 0.1
-"""Largest move of a probe from its guess by the corrector, relative to the bracket's chord."""
-
-
-def _jumped(probe: Probe, guess: torch.Tensor, low: Probe, high: Probe) -> bool:
-    """Whether a corrected probe left the bracket: it moved from its guess by more than
-    ``PROBE_JUMP`` of the chord between the ends, or lies beyond an end along the chord (on a
-    narrow internal resonance the corrector can converge onto another part of the family)."""
-    chord = high.y - low.y
-    length = float(chord.norm())
-    along = float((probe.y - low.y) @ chord) / length**2 if length > 0.0 else 0.0
-    return float((probe.y - guess).norm()) > PROBE_JUMP * length or not 0.0 <= along <= 1.0
-
-
 class _ProbeFailed(Exception):
-    """The corrector did not converge at a probe, or converged outside the bracket."""
+    """The corrector did not converge at a probe."""
 
 
 class _CountDisagrees(Exception):
@@ -376,9 +346,9 @@ class _Shrinking:
         weight = (sigma - self.low) / (self.high - self.low)
         # the rotation test function of a watched mode needs only the monodromy, not the
         # multipliers (an eigenvalue problem of size 2n - 2)
-        guess = hermite_guess(self.low_probe, self.high_probe, weight)
-        probe = self.probe_at(sigma, guess, not self.kind.startswith("resonance"))
-        if probe is None or _jumped(probe, guess, self.low_probe, self.high_probe):
+        probe = self.probe_at(sigma, self.low_probe.y + weight * (self.high_probe.y - self.low_probe.y),
+                              not self.kind.startswith("resonance"))
+        if probe is None:
             raise _ProbeFailed
         return probe
 
