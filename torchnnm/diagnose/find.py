@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -28,6 +28,7 @@ from ..gvt.records import Channel, FrequencyResponse, TimeHistory
 from ..model import StructuralModel
 from .frf_runs import FrfRun
 from .measurements import MeasuredRun
+from .relative_motion import LevelResponses, RelativeMotionTrend, measured_pairs, relative_motion_trend
 
 
 @dataclass(frozen=True)
@@ -205,3 +206,39 @@ def find_frf_discrepancies(
             summaries.append(_summary(rows, band, mode))
             records += rows
     return records, summaries
+
+
+def find_relative_motion(
+    model: StructuralModel, locations: Sequence[Sequence[str]], analysis_band: tuple[float, float], *,
+    runs: Sequence[MeasuredRun] = (), simulated: Sequence[np.ndarray] = (),
+    frf_runs: Sequence[FrfRun] = (), frf_predicted: Sequence[np.ndarray] = (),
+) -> list[RelativeMotionTrend]:
+    """Per band, the relative motion across every measured two-DOF connection among ``locations``,
+    over the levels of each kind of run (:mod:`~torchnnm.diagnose.relative_motion`); ``simulated`` /
+    ``frf_predicted`` are the nominal model's responses to ``runs`` / ``frf_runs``."""
+    trends: list[RelativeMotionTrend] = []
+    if runs:
+        seconds = min(run.n_samples / run.sample_rate for run in runs)
+        levels = [LevelResponses(run.name, run.use, run.amplitude, _frfs(model, run, run.response, analysis_band),
+                                 _frfs(model, run, sim, analysis_band)) for run, sim in zip(runs, simulated)]
+        for mode, band in mode_bands(model, analysis_band, seconds):
+            trends += _trends(model, locations, "time_history", mode, band, levels)
+    if frf_runs:
+        spacing = min(float(np.median(np.diff(run.frequency))) for run in frf_runs if run.n_lines > 1)
+        levels = [LevelResponses(run.name, run.use, run.amplitude, _band_frfs(model, run, run.values, analysis_band),
+                                 _band_frfs(model, run, predicted, analysis_band))
+                  for run, predicted in zip(frf_runs, frf_predicted)]
+        for mode, band in mode_bands(model, analysis_band, 1.0 / spacing):
+            trends += _trends(model, locations, "frf", mode, band, levels)
+    return trends
+
+
+def _trends(model: StructuralModel, locations: Sequence[Sequence[str]], kind: Literal["frf", "time_history"],
+            mode: int, band: tuple[float, float], levels: list[LevelResponses]) -> list[RelativeMotionTrend]:
+    levels = sorted((level for level in levels if level.measured and level.measured[0].frequency.size >= 3),
+                    key=lambda level: level.amplitude)
+    if len(levels) < 2:
+        return []
+    found = (relative_motion_trend(model, pair, kind, mode + 1, band, levels)
+             for pair in measured_pairs(locations, levels[0].measured))
+    return [t for t in found if t is not None]

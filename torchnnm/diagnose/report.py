@@ -104,6 +104,27 @@ def _frf_find_lines(report: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _relative_motion_lines(report: dict[str, Any]) -> list[str]:
+    """Section-1 table: the relative motion across each measured connection at the lowest and the top level."""
+    trends = report.get("relative_motion", [])
+    if not trends:
+        return []
+    lines = ["", "Relative motion across the measured connections, |H_i - H_j| / max(|H_i|, |H_j|) over the "
+                 "half-power lines, at the lowest and the highest level (measured +- its standard error; model):", "",
+             "| connection | runs | band [Hz] | lowest level | highest level | model lowest | model highest | "
+             "significant |", "|---|---|---|---|---|---|---|---|"]
+    for t in trends:
+        low, high = t["levels"][0], t["levels"][-1]
+        lines.append(f"| {'-'.join(t['dofs'])} | {t['kind']} | {t['band_hz'][0]:.3g}-{t['band_hz'][1]:.3g} | "
+                     f"{low['measured']:.4f} +- {low['measured_sigma']:.4f} | "
+                     f"{high['measured']:.4f} +- {high['measured_sigma']:.4f} | {low['model']:.4f} | "
+                     f"{high['model']:.4f} | {t['significant']} |")
+    strongest = report.get("relative_motion_strongest")
+    if strongest:
+        lines += ["", f"Strongest: {strongest['note']}."]
+    return lines
+
+
 def _plot_backbone(path: Path, backbone: dict[str, Any]) -> None:
     """Nominal and updated backbones (frequency against deformation amplitude) and the measured points."""
     figure, ax = plt.subplots(figsize=(6.5, 4.2))
@@ -221,6 +242,7 @@ def write_report(
             f"{d['peak_ratio']:.3f} | {d['response_error']:.3f} | {d['significant']} | {d['kind']} |"
         )
     lines += _frf_find_lines(report)
+    lines += _relative_motion_lines(report)
     lines += ["", f"Localisation ({report['screening']}-error RSS reduction of the best effect at each connection):", ""]
     lines += [f"- {item['location']}: {item['rss_reduction']:.3f}" for item in report["localisation"]]
     lines += ["", "## 2. Name", "", f"Screening ({report['screening']} error), best 10 of {len(report['candidates'])}:", "",

@@ -22,12 +22,13 @@ from .backbone import BackboneConfig, show_backbone
 from .calibrate import calibrate_lowest_level
 from .candidates import LINEAR_DAMPING, LINEAR_STIFFNESS, NONE, Location, connections
 from .excitation import noise_gaps, summarise
-from .find import find_discrepancies, find_frf_discrepancies
+from .find import find_discrepancies, find_frf_discrepancies, find_relative_motion
 from .localised import NotConverged
 from .fit import FitResult, FitStatus, fit_parameters
 from .frf_runs import (FrfRun, frf_residuals, frf_segments, predicted_frfs, prediction_gap,
                        prepare_frf_runs, screen_frf)
 from .measurements import MeasuredRun, prepare_runs, split_uses
+from .relative_motion import RelativeMotionTrend, strongest_trend
 from .report import write_report
 from .screening import METHODS, Hypothesis, choose_method, screen
 from .select import (
@@ -237,6 +238,20 @@ def _report_rows(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return [{k: v for k, v in d.items() if k != "amplitude"} for d in records]
 
 
+def _strongest_entry(trend: RelativeMotionTrend | None, effect: dict[str, Any]) -> dict[str, Any] | None:
+    """The report's ``relative_motion_strongest``: the connection whose two sides part most with the
+    level beyond the model (a fact of the data, not a localisation: a changing mode shape moves the
+    relative motion across other connections too), and whether the named effect sits there."""
+    if trend is None:
+        return None
+    note = (f"the relative motion across {'-'.join(trend.dofs)} (mode {trend.mode}) grows "
+            f"{trend.growth_measured:.3g}x from the lowest to the highest level (the model's {trend.growth_model:.3g}x); "
+            f"the model's receptance across it is {trend.receptance_ratio:.2g} of that at either side to ground")
+    return {"dofs": list(trend.dofs), "kind": trend.kind, "mode": trend.mode, "growth_measured": trend.growth_measured,
+            "growth_model": trend.growth_model, "receptance_ratio": trend.receptance_ratio,
+            "named_effect_there": sorted(trend.dofs) == sorted(effect["dofs"]), "note": note}
+
+
 def _check_locations(locations: Sequence | None, model: StructuralModel, model_path: Path) -> None:
     """Refuse candidate locations that name DOFs the model does not have (before any data is read)."""
     for entry in locations or ():
@@ -331,6 +346,11 @@ def diagnose(
     # 2. Name
     locations = ([Location.parse(entry) for entry in config.locations] if config.locations is not None
                  else connections(model))
+    relative_motion = find_relative_motion(model, [m.labels for loc in locations for m in loc.members], sim_config.band,
+                                           runs=runs, simulated=before, frf_runs=frf_runs, frf_predicted=frf_before)
+    if (strongest := strongest_trend(relative_motion)) is not None:
+        say("find", f"relative motion across {'-'.join(strongest.dofs)} (mode {strongest.mode}) grows "
+                    f"{strongest.growth_measured:.3g}x with level, the model's {strongest.growth_model:.3g}x")
     if linear_only:  # the calibration has estimated every connection and mode: name from its factors
         method, method_reason = "calibration", "a level-independent discrepancy: the lowest level's linear calibration"
         hypotheses, localisation = [], []
@@ -557,6 +577,8 @@ def diagnose(
         "frf_discrepancies_after": _report_rows(frf_after_discrepancies),
         "frf_bands": [s.as_dict() for s in frf_bands],
         "localisation": localisation,
+        "relative_motion": [t.as_dict() for t in relative_motion],
+        "relative_motion_strongest": _strongest_entry(strongest, effect),
         "linear_calibration": None if calibration is None else {
             **calibration.as_dict(model), "used": (("the nonlinear effect was fitted on the calibrated model"
                                                     if working is not model else "not kept: the effect on the "
