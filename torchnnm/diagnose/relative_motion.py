@@ -18,7 +18,7 @@ the highest level, measured against the model's; it is ``significant`` beyond 3 
 
 This is a fact of the data, not a localisation by itself: a joint that changes the mode shape
 moves the relative motion across other connections too, and on the 13-DOF practice campaigns the
-strongest trend lay at a neighbour of the hidden joint. It is telling where a connection the model
+strongest trend lay elsewhere than at the hidden joint. It is telling where a connection the model
 holds nearly rigid (a small ``receptance_ratio``) parts with the level, as at the F-16's payload
 interface.
 
