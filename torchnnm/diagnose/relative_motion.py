@@ -8,7 +8,7 @@ the connection's own flexibility puts every fitted effect elsewhere).
 Per resonance band and per candidate connection whose two DOFs are measured in the same quantity
 and direction, at each level: the relative motion ``r = |H_i - H_j| / max(|H_i|, |H_j|)`` on the
 lines of the measured half-power band (the most responsive channel's peak to ``1/sqrt(2)`` of it,
-followed from level to level as it shifts),
+followed from level to level as it shifts, while it stays nearest to the band's linear mode),
 its median and, as its standard error, the sample standard deviation over those lines over
 ``sqrt(lines)`` (it holds the ratio's own change across the band, so it errs large); the same for
 the nominal model's FRFs on the model's own half-power lines (a linear model keeps the ratio at its
@@ -148,12 +148,14 @@ def _half_power_lines(magnitude: np.ndarray, peak: int) -> np.ndarray | None:
     return np.arange(low, high + 1)
 
 
-def _followed_resonance(frfs_by_level: Sequence[Sequence[FrequencyResponse]],
-                        band: tuple[float, float]) -> list[np.ndarray | None]:
-    """Per level, the half-power lines of one resonance: at the lowest level the peak of the most
-    responsive channel inside ``band`` (not on its edge: that is a neighbour's tail), at each
-    further level the local maximum climbed to from the previous level's peak frequency. A
-    resonance that shifts with the level is so followed out of its linear band."""
+def _followed_resonance(frfs_by_level: Sequence[Sequence[FrequencyResponse]], band: tuple[float, float],
+                        modes_hz: np.ndarray, mode: int) -> list[np.ndarray | None]:
+    """Per level, the half-power lines of the resonance of linear mode ``mode`` (0-based into
+    ``modes_hz`` [Hz]): at the lowest level the peak of the most responsive channel inside
+    ``band`` (not on its edge: that is a neighbour's tail), at each further level the local
+    maximum climbed to from the previous level's peak frequency, so that a resonance that shifts
+    with the level is followed out of its linear band. Once the peak lies nearer (in ratio) to
+    another mode's linear frequency, it is that mode's, and the rest of the levels give ``None``."""
     first = frfs_by_level[0]
     inside = np.flatnonzero((first[0].frequency >= band[0]) & (first[0].frequency <= band[1]))
     if inside.size < 3:
@@ -168,6 +170,8 @@ def _followed_resonance(frfs_by_level: Sequence[Sequence[FrequencyResponse]],
         magnitude = np.abs(frfs[channel].values)
         peak = _peak_line(magnitude, int(np.argmin(np.abs(frfs[channel].frequency - freq))))
         freq = float(frfs[channel].frequency[peak])
+        if int(np.argmin(np.abs(np.log(freq / modes_hz)))) != mode:
+            return out + [None] * (len(frfs_by_level) - len(out))
         out.append(_half_power_lines(magnitude, peak))
     return out
 
@@ -189,8 +193,9 @@ def relative_motion_trend(model: StructuralModel, pair: tuple[str, str], kind: L
     """The trend across ``pair`` in ``band`` (``mode``: 1-based) over ``levels`` in ascending force;
     ``None`` with fewer than two levels that resolve the resonance on at least three lines."""
     kept = []
-    measured_lines = _followed_resonance([level.measured for level in levels], band)
-    model_lines = _followed_resonance([level.predicted for level in levels], band)
+    modes_hz = model.linear_modes().freq_hz
+    measured_lines = _followed_resonance([level.measured for level in levels], band, modes_hz, mode - 1)
+    model_lines = _followed_resonance([level.predicted for level in levels], band, modes_hz, mode - 1)
     for level, lines, linear_lines in zip(levels, measured_lines, model_lines):
         if lines is None or linear_lines is None or lines.size < 3:
             continue
