@@ -118,3 +118,19 @@ def test_receptance_ratio_is_that_of_a_spring_across_the_pair():
     omega = 2 * np.pi * 1.0  # far below sqrt(2 k / m) / 2 pi = 71 Hz
     rigid = 1 / (2 * m * omega**2)  # the pair moves as one body of mass 2 m
     assert receptance_ratio(model, ("1:1", "2:1"), 1.0) == pytest.approx((1 / k) / rigid, rel=1e-3)
+
+
+def test_a_run_without_one_of_the_pair_s_channels_is_left_out_of_that_pair(setting):
+    model, freq, trends = setting
+    runs = _campaign(freq)
+    keep = [0, 1, 2]  # the 10 N run loses the payload channel
+    runs[2] = FrfRun(runs[2].name, runs[2].level, runs[2].amplitude, runs[2].use, 0, freq,
+                     tuple(runs[2].channels[i] for i in keep), runs[2].values[keep])
+    stiffness = _stiffness(JOINT_STUCK)
+    predicted = [_receptance(stiffness, _damping(stiffness), freq)[[0, 1, 2] if r is runs[2] else slice(None)]
+                 for r in runs]
+    partial = find_relative_motion(model, [("2:3", "3:3"), ("3:3", "4:3")], (float(freq[0]), float(freq[-1])),
+                                   frf_runs=runs, frf_predicted=predicted)
+    joint = [t for t in partial if t.dofs == ("3:3", "4:3")]
+    assert joint and all(runs[2].name not in t.runs for t in joint)
+    assert any(runs[2].name in t.runs for t in partial if t.dofs == ("2:3", "3:3"))

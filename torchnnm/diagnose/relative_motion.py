@@ -160,16 +160,20 @@ def _followed_resonance(frfs_by_level: Sequence[Sequence[FrequencyResponse]], ba
     inside = np.flatnonzero((first[0].frequency >= band[0]) & (first[0].frequency <= band[1]))
     if inside.size < 3:
         return [None] * len(frfs_by_level)
-    channel = int(np.argmax([np.abs(f.values[inside]).max() for f in first]))
-    peak = int(inside[np.argmax(np.abs(first[channel].values[inside]))])
+    strongest = max(first, key=lambda f: np.abs(f.values[inside]).max())
+    peak = int(inside[np.argmax(np.abs(strongest.values[inside]))])
     if peak in (inside[0], inside[-1]):
         return [None] * len(frfs_by_level)
     out: list[np.ndarray | None] = []
-    freq = float(first[channel].frequency[peak])
+    freq = float(strongest.frequency[peak])
     for frfs in frfs_by_level:
-        magnitude = np.abs(frfs[channel].values)
-        peak = _peak_line(magnitude, int(np.argmin(np.abs(frfs[channel].frequency - freq))))
-        freq = float(frfs[channel].frequency[peak])
+        same = [f for f in frfs if f.response == strongest.response]
+        if not same:  # this run does not measure the channel the resonance is followed on
+            out.append(None)
+            continue
+        magnitude = np.abs(same[0].values)
+        peak = _peak_line(magnitude, int(np.argmin(np.abs(same[0].frequency - freq))))
+        freq = float(same[0].frequency[peak])
         if int(np.argmin(np.abs(np.log(freq / modes_hz)))) != mode:
             return out + [None] * (len(frfs_by_level) - len(out))
         out.append(_half_power_lines(magnitude, peak))
@@ -197,7 +201,8 @@ def relative_motion_trend(model: StructuralModel, pair: tuple[str, str], kind: L
     measured_lines = _followed_resonance([level.measured for level in levels], band, modes_hz, mode - 1)
     model_lines = _followed_resonance([level.predicted for level in levels], band, modes_hz, mode - 1)
     for level, lines, linear_lines in zip(levels, measured_lines, model_lines):
-        if lines is None or linear_lines is None or lines.size < 3:
+        measured_labels = {f.response.label for f in level.measured}
+        if lines is None or linear_lines is None or lines.size < 3 or not set(pair) <= measured_labels:
             continue
         measured = _ratio(level.measured, pair, lines)
         strongest = max(level.measured, key=lambda f: np.abs(f.values[lines]).max())
