@@ -323,6 +323,13 @@ def diagnose(
         say("find", f"{run.name} ({run.level}, {run.use}): FRF gap {value:.4f}")
     discrepancies, bands = find_discrepancies(model, runs, before, sim_config.band) if runs else ([], [])
     frf_discrepancies, frf_bands = find_frf_discrepancies(model, frf_runs, frf_before, sim_config.band)
+    locations = ([Location.parse(entry) for entry in config.locations] if config.locations is not None
+                 else connections(model))
+    relative_motion = find_relative_motion(model, [m.labels for loc in locations for m in loc.members], sim_config.band,
+                                           runs=runs, simulated=before, frf_runs=frf_runs, frf_predicted=frf_before)
+    if (strongest := strongest_trend(relative_motion)) is not None:
+        say("find", f"relative motion across {'-'.join(strongest.dofs)} (mode {strongest.mode}) grows "
+                    f"{strongest.growth_measured:.3g}x with level, the model's {strongest.growth_model:.3g}x")
     at_noise = bool(runs) and not frf_runs and all(f is not None and g <= NONE_FACTOR * f
                                                     for g, f in zip(gaps_before, noise))
     calibration = None if at_noise else calibrate_lowest_level(
@@ -344,13 +351,6 @@ def diagnose(
                             if calibration.level_dependent else ": no level dependence, a linear model error"))
 
     # 2. Name
-    locations = ([Location.parse(entry) for entry in config.locations] if config.locations is not None
-                 else connections(model))
-    relative_motion = find_relative_motion(model, [m.labels for loc in locations for m in loc.members], sim_config.band,
-                                           runs=runs, simulated=before, frf_runs=frf_runs, frf_predicted=frf_before)
-    if (strongest := strongest_trend(relative_motion)) is not None:
-        say("find", f"relative motion across {'-'.join(strongest.dofs)} (mode {strongest.mode}) grows "
-                    f"{strongest.growth_measured:.3g}x with level, the model's {strongest.growth_model:.3g}x")
     if linear_only:  # the calibration has estimated every connection and mode: name from its factors
         method, method_reason = "calibration", "a level-independent discrepancy: the lowest level's linear calibration"
         hypotheses, localisation = [], []
