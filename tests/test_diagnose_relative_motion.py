@@ -134,3 +134,4 @@ def test_a_run_without_one_of_the_pair_s_channels_is_left_out_of_that_pair(setti
     joint = [t for t in partial if t.dofs == ("3:3", "4:3")]
     assert joint and all(runs[2].name not in t.runs for t in joint)
     assert any(runs[2].name in t.runs for t in partial if t.dofs == ("2:3", "3:3"))
+

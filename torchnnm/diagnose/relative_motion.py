@@ -181,12 +181,16 @@ def _followed_resonance(frfs_by_level: Sequence[Sequence[FrequencyResponse]], ba
 
 
 def receptance_ratio(model: StructuralModel, pair: tuple[str, str], freq_hz: float) -> float:
-    """``|H_ii + H_jj - 2 H_ij| / max(|H_ii|, |H_jj|)`` of the model's displacement receptance at ``freq_hz``."""
+    """``|H_ii + H_jj - 2 H_ij| / max(|H_ii|, |H_jj|)`` of the model's displacement receptance at
+    ``freq_hz``; NaN where the undamped model resonates exactly there (no receptance)."""
     omega = 2.0 * np.pi * freq_hz
     dynamic = (model.stiffness.detach().numpy() - omega**2 * model.mass.detach().numpy()
                + 1j * omega * model.damping.numpy())
     i, j = model.dof_index(pair[0]), model.dof_index(pair[1])
-    columns = np.linalg.solve(dynamic, np.eye(model.n_dofs)[:, [i, j]])
+    try:
+        columns = np.linalg.solve(dynamic, np.eye(model.n_dofs)[:, [i, j]])
+    except np.linalg.LinAlgError:
+        return float("nan")
     h_ii, h_jj, h_ij = columns[i, 0], columns[j, 1], columns[i, 1]
     return float(abs(h_ii + h_jj - 2.0 * h_ij) / max(abs(h_ii), abs(h_jj)))
 
