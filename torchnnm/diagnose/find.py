@@ -219,13 +219,13 @@ def find_relative_motion(
     trends: list[RelativeMotionTrend] = []
     if runs:
         seconds = min(run.n_samples / run.sample_rate for run in runs)
-        levels = [LevelResponses(run.name, run.use, run.amplitude, _frfs(model, run, run.response, analysis_band),
+        levels = [LevelResponses(run.name, run.amplitude, _frfs(model, run, run.response, analysis_band),
                                  _frfs(model, run, sim, analysis_band)) for run, sim in zip(runs, simulated)]
         for mode, band in mode_bands(model, analysis_band, seconds):
             trends += _trends(model, locations, "time_history", mode, band, levels)
     if frf_runs:
         spacing = min(float(np.median(np.diff(run.frequency))) for run in frf_runs if run.n_lines > 1)
-        levels = [LevelResponses(run.name, run.use, run.amplitude, _band_frfs(model, run, run.values, analysis_band),
+        levels = [LevelResponses(run.name, run.amplitude, _band_frfs(model, run, run.values, analysis_band),
                                  _band_frfs(model, run, predicted, analysis_band))
                   for run, predicted in zip(frf_runs, frf_predicted)]
         for mode, band in mode_bands(model, analysis_band, 1.0 / spacing):

@@ -49,7 +49,6 @@ class LevelResponses:
     """
 
     run: str
-    use: str
     amplitude: float
     measured: Sequence[FrequencyResponse]
     predicted: Sequence[FrequencyResponse]
