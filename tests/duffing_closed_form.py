@@ -34,21 +34,30 @@ def frequency_at_energy(k3: float, k: float, m: float, energy: float) -> mpmath.
     return w / (4 * mpmath.ellipk(p))
 
 
+def first_harmonic(k3: mpmath.mpf, k: mpmath.mpf, m: mpmath.mpf, big_x: mpmath.mpf) -> mpmath.mpf:
+    """First-harmonic amplitude [m] of ``x = X cn(w t | p)`` from the Fourier series of ``cn``
+    (Abramowitz & Stegun 16.23.2): ``a1 = X 2 pi / K(p) sqrt(q / p) / (1 + q)``, ``q`` the nome of
+    ``p``; ``p < 0`` (softening) gives ``q < 0``, and ``q / p > 0``."""
+    _, p = _orbit(k3, k, m, big_x)
+    q = mpmath.qfrom(m=p)
+    return big_x * 2 * mpmath.pi / mpmath.ellipk(p) * mpmath.sqrt(q / p) / (1 + q)
+
+
+def first_harmonic_by_quadrature(k3: mpmath.mpf, k: mpmath.mpf, m: mpmath.mpf, big_x: mpmath.mpf) -> mpmath.mpf:
+    """The same amplitude as ``(8 / T) int_0^{T/4} x cos(2 pi t / T) dt``: the check of the series."""
+    w, p = _orbit(k3, k, m, big_x)
+    period = 4 * mpmath.ellipk(p) / w
+    return 8 / period * mpmath.quad(
+        lambda t: big_x * mpmath.re(mpmath.ellipfun("cn", w * t, m=p)) * mpmath.cos(2 * mpmath.pi * t / period),
+        [0, period / 4])
+
+
 def frequency_at_amplitude(k3: float, k: float, m: float, a1: float) -> mpmath.mpf:
-    """Frequency [Hz] of the orbit whose first harmonic, ``(8 / T) int_0^{T/4} x cos(2 pi t / T) dt``,
-    is ``a1`` [m] (root-finding on ``X``)."""
+    """Frequency [Hz] of the orbit whose first-harmonic amplitude is ``a1`` [m] (root-finding on ``X``)."""
     k3, k, m, a1 = (mpmath.mpf(v) for v in (k3, k, m, a1))
-
-    def harmonic_and_frequency(big_x: mpmath.mpf) -> tuple[mpmath.mpf, mpmath.mpf]:
-        w, p = _orbit(k3, k, m, big_x)
-        period = 4 * mpmath.ellipk(p) / w
-        harmonic = 8 / period * mpmath.quad(
-            lambda t: big_x * mpmath.re(mpmath.ellipfun("cn", w * t, m=p)) * mpmath.cos(2 * mpmath.pi * t / period),
-            [0, period / 4])
-        return harmonic, 1 / period
-
-    big_x = mpmath.findroot(lambda x: harmonic_and_frequency(x)[0] - a1, a1)
-    return mpmath.re(harmonic_and_frequency(big_x)[1])
+    big_x = mpmath.findroot(lambda x: first_harmonic(k3, k, m, x) - a1, a1)
+    w, p = _orbit(k3, k, m, big_x)
+    return w / (4 * mpmath.ellipk(p))
 
 
 def parameter_derivatives(exact: Callable[..., mpmath.mpf], k3: float, k: float, m: float, at: float

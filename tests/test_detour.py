@@ -27,6 +27,8 @@ from torchnnm.shooting import ShootingProblem, VelocityPhase
 STIFFNESS = np.array([[2.0, -1.0], [-1.0, 16.0]])
 K3 = -1.0
 LOCKING = model_toml(np.eye(2), STIFFNESS, [(["1:1"], K3)], dofs=["1:1", "2:1"], name="locking_tongue")
+# the orbit is checked to 1e-6 on scipy's flow; dopri5 at 1e-9 leaves ~1e-8
+INTEGRATOR_TOL = 1e-9
 CONFIG = ContinuationConfig(stop=StopConfig(energy_max=0.3, max_points=60),
                             detection=DetectionConfig(enabled=False))
 
@@ -37,7 +39,7 @@ def locking(tmp_path_factory):
     path.write_text(LOCKING)
     model = load_model(path)
     start = linear_mode_start(model, 1, energy=0.01)  # 0.25 % softened: the linear regime is not needed
-    problem = ShootingProblem(Flow(model, TorchdiffeqIntegrator(rtol=1e-10, atol=1e-10)),
+    problem = ShootingProblem(Flow(model, TorchdiffeqIntegrator(rtol=INTEGRATOR_TOL, atol=INTEGRATOR_TOL)),
                               VelocityPhase(start.phase_dof, 2))
     points = list(Continuation(problem, start.z0, start.period, CONFIG))
     f1 = np.sqrt(scipy.linalg.eigvalsh(STIFFNESS)[0]) / (2 * np.pi)

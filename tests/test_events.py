@@ -20,6 +20,10 @@ from torchnnm.newton import NewtonConfig
 from torchnnm.shooting import ShootingProblem, VelocityPhase
 
 
+# Events are checked to 1e-4 and frequencies to 1e-6; dopri5 at 1e-9 moves them by ~1e-6 and ~1e-9.
+INTEGRATOR_TOL = 1e-9
+
+
 class QuadraticCoupling(AbstractElement):
     """Potential ``c x_a x_b^2`` (a test element that is not a connection: generic autograd path)."""
 
@@ -68,7 +72,7 @@ class QuinticSpring(ConnectionElement):
 def _run(model: StructuralModel, mode: int, energy_max: float, *, max_points: int = 60,
          freq_min: float = 0.0, energy_start: float | None = None, reuse_final_jacobian: bool = False):
     guess = linear_mode_start(model, mode, energy=energy_start)
-    problem = ShootingProblem(Flow(model, TorchdiffeqIntegrator(rtol=1e-10, atol=1e-10)),
+    problem = ShootingProblem(Flow(model, TorchdiffeqIntegrator(rtol=INTEGRATOR_TOL, atol=INTEGRATOR_TOL)),
                               VelocityPhase(guess.phase_dof, model.n_dofs))
     config = ContinuationConfig(stop=StopConfig(energy_max=energy_max, max_points=max_points,
                                                 freq_min_hz=freq_min),

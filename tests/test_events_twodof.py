@@ -21,10 +21,14 @@ from torchnnm.motion import harmonic_content, sample_orbit
 from torchnnm.shooting import ShootingProblem, VelocityPhase
 
 
+# The events are checked to 1e-4; at 1e-9 (or 1e-8) dopri5 moves the bp by ~1e-6 of its energy.
+INTEGRATOR_TOL = 1e-9
+
+
 def _s11p(energy_max: float):
     model = load_model(example_path("twodof"))
     start = linear_mode_start(model, 1)
-    flow = Flow(model, TorchdiffeqIntegrator(rtol=1e-10, atol=1e-10))
+    flow = Flow(model, TorchdiffeqIntegrator(rtol=INTEGRATOR_TOL, atol=INTEGRATOR_TOL))
     problem = ShootingProblem(flow, VelocityPhase(start.phase_dof, 2))
     config = ContinuationConfig(stop=StopConfig(energy_max=energy_max, max_points=400))
     continuation = Continuation(problem, start.z0, start.period, config)

@@ -9,11 +9,14 @@ from __future__ import annotations
 
 import math
 
+import mpmath
 import numpy as np
 import pytest
 import torch
 
-from duffing_closed_form import assert_matches_closed_form, duffing, frequency_at_amplitude
+from duffing_closed_form import (
+    assert_matches_closed_form, duffing, first_harmonic, first_harmonic_by_quadrature, frequency_at_amplitude,
+)
 from torchnnm.examples import example_path
 from torchnnm.fixed_amplitude import (
     FirstHarmonicAmplitude, FixedAmplitudeError, correct_at_amplitude, nnm_at_amplitude,
@@ -24,6 +27,13 @@ from torchnnm.io.model_file import load_model
 from torchnnm.shooting import ShootingProblem, VelocityPhase
 
 F64 = torch.float64
+
+
+@pytest.mark.parametrize("k3, big_x", [(0.5, 1.0), (-0.05, 1.5), (2.0, 2.0)])
+def test_the_reference_first_harmonic_series_equals_its_quadrature(k3, big_x):
+    mpmath.mp.dps = 25
+    args = [mpmath.mpf(v) for v in (k3, 1.3, 0.9, big_x)]
+    assert abs(first_harmonic(*args) / first_harmonic_by_quadrature(*args) - 1) < mpmath.mpf(10) ** -20
 
 
 @pytest.mark.parametrize("k3, amplitude", [(0.5, 1.0), (-0.05, 1.5)])

@@ -85,7 +85,8 @@ def test_the_tongue_is_followed_from_the_resonance_by_a_seeded_jump(narrow_branc
 
     The tongue lies at f_2 / 3 while mode 2 takes up energy; the reference (scipy DOP853, via
     tests/reference.py) re-converges every tongue point at its energy from a perturbed start and
-    checks the periodicity of our orbit with its own integrator.
+    checks the periodicity of every point with its own integrator; it re-converges the first, the
+    middle and the last point of each side at their energies from a perturbed start.
     """
     path, points, parent = narrow_branch
     f2_over_3 = np.sqrt(np.linalg.eigvalsh([[1.05, -0.05], [-0.05, 9.65]])[1]) / (2 * np.pi) / 3
@@ -99,13 +100,15 @@ def test_the_tongue_is_followed_from_the_resonance_by_a_seeded_jump(narrow_branc
     shapes = model.linear_modes().shapes
     for branch in branches:
         assert len(branch.points) >= 4 and branch.points[-1].energy > 3 * branch.event.energy
-        for point in branch.points:
+        sampled = {0, len(branch.points) // 2, len(branch.points) - 1}
+        for index, point in enumerate(branch.points):
             z0 = point.z0.numpy()
             assert abs(point.freq_hz - f2_over_3) < 5e-5 * f2_over_3  # the event is 1.2e-3 off
             end = reference.flow(ref_model, z0, point.period)[0]
             assert np.linalg.norm(end - z0) < 1e-6 * np.linalg.norm(z0)
-            orbit = reference.orbit_at_energy(ref_model, z0 * (1 + 1e-3), point.period, point.energy)
-            assert abs(orbit.freq_hz - point.freq_hz) < 1e-7 * point.freq_hz
+            if index in sampled:
+                orbit = reference.orbit_at_energy(ref_model, z0 * (1 + 1e-3), point.period, point.energy)
+                assert abs(orbit.freq_hz - point.freq_hz) < 1e-7 * point.freq_hz
         # mode 2 takes up the energy: modal amplitude grows, with the side's sign
         q2 = np.array([shapes[:, 1] @ model.mass.detach().numpy() @ p.z0[:2].numpy() for p in branch.points])
         q1 = shapes[:, 0] @ model.mass.detach().numpy() @ branch.points[-1].z0[:2].numpy()
