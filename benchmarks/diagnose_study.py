@@ -19,7 +19,7 @@ and scored against its truth:
 
 Usage::
 
-    python benchmarks/diagnose_study.py [--cache runs/testbed] [--structures chain,grid] [--types ...]
+    python benchmarks/diagnose_study.py [--cache runs/testbed] [--structures chain,grid,twin_tank] [--types ...]
         [--seeds 5 | --seeds 1,4,0,2,3] [--jobs 2] [--quick] [--practice DIR] [--summary FILE]
 """
 from __future__ import annotations

@@ -32,7 +32,7 @@ frequency, first-harmonic accelerance ``-w^2 X_1 / F``.
 
 CLI::
 
-    python benchmarks/hidden_effects.py --out DIR [--structures chain,grid] [--types a,b] [--seeds 5] [--jobs 2]
+    python benchmarks/hidden_effects.py --out DIR [--structures chain,grid,twin_tank] [--types a,b] [--seeds 5] [--jobs 2]
 """
 from __future__ import annotations
 
@@ -74,7 +74,8 @@ class Structure:
     """A lumped-mass structure: diagonal masses [kg], springs ``(i, j, k)`` [N/m] (``j = -1``: to ground).
 
     ``band`` [Hz] is the sweep band (it covers only some of the modes); ``levels`` [N] the five
-    swept-sine force amplitudes; ``labels`` the DOF labels ``"node:direction"``.
+    swept-sine force amplitudes; ``sweep_seconds`` [s] the sweep's duration; ``labels`` the DOF
+    labels ``"node:direction"``.
     """
 
     name: str
@@ -83,6 +84,7 @@ class Structure:
     springs: tuple[tuple[int, int, float], ...]
     band: tuple[float, float]
     levels: tuple[float, ...] = (0.5, 1.0, 2.5, 5.0, 10.0)
+    sweep_seconds: float = 20.0
 
     @property
     def n_dofs(self) -> int:
@@ -138,7 +140,21 @@ def _grid() -> Structure:
     return Structure("grid-16", tuple(labels), tuple(masses), tuple(springs), (20.0, 50.0))
 
 
-STRUCTURES = {"chain": _chain(), "grid": _grid()}
+def _twin_tank() -> Structure:
+    # An airframe of the practice campaigns' kind, with values of its own: a grounded fuselage
+    # node, two 4-node wings and a 2-node tip body under each wing, hung on a front and a rear
+    # connection; the right body is heavier, so no two modes coincide. Swept 10-38 Hz in 30 s.
+    masses = [4.5, 2.2, 1.6, 1.1, 0.7, 2.2, 1.6, 1.1, 0.7, 0.45, 0.5, 0.5, 0.55]
+    springs = [(0, -1, 1500.0)]
+    for root, body in ((1, 9), (5, 11)):
+        springs += [(0, root, 38000.0), (root, root + 1, 28000.0), (root + 1, root + 2, 11000.0),
+                    (root + 2, root + 3, 2500.0), (root + 2, body, 13000.0), (root + 3, body + 1, 5500.0),
+                    (body, body + 1, 75000.0)]
+    labels = ["1:3", "11:3", "12:3", "13:3", "14:3", "21:3", "22:3", "23:3", "24:3", "31:3", "32:3", "41:3", "42:3"]
+    return Structure("twin-tank-13", tuple(labels), tuple(masses), tuple(springs), (10.0, 38.0), sweep_seconds=30.0)
+
+
+STRUCTURES = {"chain": _chain(), "grid": _grid(), "twin_tank": _twin_tank()}
 
 
 def rayleigh_coefficients(band: tuple[float, float], zeta: float = 0.012) -> tuple[float, float]:
@@ -641,6 +657,7 @@ def draw_spec(structure: str, effect: str, seed: int) -> CaseSpec:
     elif effect == "nonlinear_damping":
         variant = "e2" if seed % 3 == 2 else "e1.5"
     return CaseSpec(structure, effect, seed, kind=kind, fs=400.0 if seed % 2 == 0 else 500.0,
+                    sweep_seconds=STRUCTURES[structure].sweep_seconds,
                     linear_errors=0.02 if pattern in (1, 4) else 0.0, n_unmeasured=3 if pattern in (2, 3) else 0,
                     noise="filtered" if pattern in (1, 2) else "white", variant=variant)
 
