@@ -305,3 +305,17 @@ def test_level_dependence_is_judged_between_runs_of_one_kind():
     assert _level_dependent(levels, growing_time, nominal, floors, none_factor=2.0)
     spread_nominal = [0.2859, 0.2861, 0.3300, 0.2816, 0.2816]  # the nominal gap grows by 15 % with level
     assert _level_dependent(levels, linear, spread_nominal, floors, none_factor=2.0)
+
+
+def test_the_calibration_is_refused_only_where_the_lowest_level_is_missed_most():
+    """Nominal estimation gaps at the lowest, middle and top level, measured: practice friction-7 (a
+    Coulomb joint, strongest at the lowest level: a calibration there absorbs it); test-bed
+    chain-cubic_stiffness-6 (2 % spring errors, a hardening cubic that offsets them at mid level:
+    the top level is missed most, the lowest is the most linear, and the calibration there named the
+    cubic at its connection, k3 within 1 %, where without it a clearance fit left the validation gap
+    at 0.188 of 0.190); practice stiffness_error-7 (level-independent)."""
+    from torchnnm.diagnose.calibrate import lowest_missed_most
+
+    assert lowest_missed_most(0.3333, [0.3333, 0.3211, 0.2101])
+    assert not lowest_missed_most(0.2164, [0.2164, 0.1816, 0.3178])
+    assert not lowest_missed_most(0.7597, [0.7597, 0.7596, 0.7597])

@@ -23,6 +23,7 @@ drawn between runs of one kind (time histories, stepped-sine FRFs), whose gaps a
 """
 from __future__ import annotations
 
+import enum
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -281,6 +282,28 @@ def _level_dependent(levels: Sequence[tuple[float, str, int]], gaps: Sequence[fl
     return False
 
 
+class CalibrationSkipped(enum.Enum):
+    """Why no linear calibration was made; the value is the report's sentence."""
+
+    AT_NOISE = "the nominal model reproduces every time-history run to within its noise: nothing to calibrate"
+    ONE_LEVEL = "the estimation runs have fewer than two force levels: a level dependence cannot be judged"
+    NO_MODE = "no observed mode lies in the analysis band"
+    LOWEST_AT_NOISE = "the nominal model reproduces the lowest level to within its noise"
+    LOWEST_MISSED_MOST = ("the nominal model misses the lowest level most, by more than 10 % of the others' "
+                          "smallest gap: the effect is strongest there (a Coulomb joint), and a linear calibration "
+                          "would absorb it")
+    NO_PLAUSIBLE_FACTORS = "no connection or mode keeps a plausible factor, or the calibration's fit failed"
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"status": "skipped", "reason": self.value}
+
+
+def lowest_missed_most(lowest_gap: float, gaps: Sequence[float]) -> bool:
+    """Whether the lowest level's nominal gap is the largest of ``gaps`` (the runs of its kind, itself
+    included) and exceeds the smallest by more than :data:`LEVEL_SPREAD`."""
+    return lowest_gap >= max(gaps) and lowest_gap > (1.0 + LEVEL_SPREAD) * min(gaps)
+
+
 def calibrate_lowest_level(
     model: StructuralModel,
     runs: Sequence[MeasuredRun],
@@ -291,7 +314,7 @@ def calibrate_lowest_level(
     *,
     none_factor: float,
     observed: Sequence[int] | None = None,
-) -> LinearCalibration | None:
+) -> LinearCalibration | CalibrationSkipped:
     """Calibrate on the lowest-level estimation run and judge the level dependence (module docstring).
 
     runs, frf_runs : the estimation runs; noise_floors : per time-history run (``None`` unknown)
@@ -300,35 +323,37 @@ def calibrate_lowest_level(
     observed : 0-based modes the excitation analysis found excited and coherent (default: every
         in-band mode); only these are calibrated
 
-    Returns ``None`` when there is nothing to calibrate: fewer than two force levels, no mode in the
-    band, or a lowest level the nominal model already reproduces to within ``none_factor`` of its
-    noise floor; and when the lowest level is the one the nominal model misses most (by more than
-    :data:`LEVEL_SPREAD`): the effect is strongest there (a Coulomb joint), and a linear calibration
-    would absorb it.
+    Returns why not (:class:`CalibrationSkipped`) when there is nothing to calibrate: fewer than two
+    force levels, no mode in the band, or a lowest level the nominal model already reproduces to
+    within ``none_factor`` of its noise floor; and when the lowest level is the one the nominal model
+    misses most of its kind, by more than :data:`LEVEL_SPREAD` over the smallest gap: the effect is
+    strongest there (a Coulomb joint), and a linear calibration would absorb it. Where a higher level
+    is missed more, the effect grows with the level and the lowest is the most linear: 2 % spring
+    errors under a hardening cubic that offsets them at mid level left gaps 0.216, 0.182, 0.318.
     """
     levels = [(run.amplitude, "time", i) for i, run in enumerate(runs)]
     levels += [(run.amplitude, "frf", i) for i, run in enumerate(frf_runs)]
     if len({round(a, 12) for a, _, _ in levels}) < 2:
-        return None
+        return CalibrationSkipped.ONE_LEVEL
     modes = [j for j in in_band_modes(model, config.band) if observed is None or j in observed]
     if not modes:
-        return None
+        return CalibrationSkipped.NO_MODE
     _, kind, index = min(levels)
     lowest = _Gaps([runs[index]] if kind == "time" else [], [frf_runs[index]] if kind == "frf" else [], config)
     floor = noise_floors[index] if kind == "time" else None
     nominal_gap = nominal_gaps[index if kind == "time" else len(runs) + index]
     if floor is not None and nominal_gap <= none_factor * floor:
-        return None
+        return CalibrationSkipped.LOWEST_AT_NOISE
     same_kind = nominal_gaps[:len(runs)] if kind == "time" else nominal_gaps[len(runs):]
-    if nominal_gap > (1.0 + LEVEL_SPREAD) * min(same_kind):
-        return None
+    if lowest_missed_most(nominal_gap, same_kind):
+        return CalibrationSkipped.LOWEST_MISSED_MOST
     connections = stiffness_terms(model, modes)
     while True:
         if not connections and not modes:
-            return None
+            return CalibrationSkipped.NO_PLAUSIBLE_FACTORS
         fit = _fit_factors(model, connections, modes, lowest)
         if fit is None:
-            return None
+            return CalibrationSkipped.NO_PLAUSIBLE_FACTORS
         k = len(connections)
         stiff_ok = [STIFFNESS_FACTORS[0] <= f <= STIFFNESS_FACTORS[1] for f in fit.values[:k]]
         damp_ok = [DAMPING_FACTORS[0] <= z <= DAMPING_FACTORS[1] for z in fit.values[k:]]

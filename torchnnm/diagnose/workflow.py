@@ -19,7 +19,7 @@ from ..io.model_file import load_model
 from ..model import StructuralModel
 from . import even_term
 from .backbone import BackboneConfig, show_backbone
-from .calibrate import calibrate_lowest_level
+from .calibrate import CalibrationSkipped, calibrate_lowest_level
 from .candidates import LINEAR_DAMPING, LINEAR_STIFFNESS, NONE, Location, connections
 from .excitation import noise_gaps, summarise
 from .find import find_discrepancies, find_frf_discrepancies, find_relative_motion
@@ -332,12 +332,15 @@ def diagnose(
                     f"{strongest.growth_measured:.3g}x with level, the model's {strongest.growth_model:.3g}x")
     at_noise = bool(runs) and not frf_runs and all(f is not None and g <= NONE_FACTOR * f
                                                     for g, f in zip(gaps_before, noise))
-    calibration = None if at_noise else calibrate_lowest_level(
+    calibration_outcome = CalibrationSkipped.AT_NOISE if at_noise else calibrate_lowest_level(
         model, estimation, estimation_frf, [f for r, f in zip(runs, noise) if r.use == "estimation"],
         [g for r, g in zip(runs, gaps_before) if r.use == "estimation"]
         + [g for r, g in zip(frf_runs, frf_gaps_before) if r.use == "estimation"], sim_config,
         none_factor=NONE_FACTOR,
         observed=None if excitation is None else [m - 1 for m, _, seen, _ in excitation.modes if seen])
+    calibration = None if isinstance(calibration_outcome, CalibrationSkipped) else calibration_outcome
+    if calibration is None:
+        say("calibrate", f"not made: {calibration_outcome.value}")
     # A level-dependent discrepancy is looked for on the calibrated linear model; a level-independent
     # one is a linear model error, named from the calibration's factors (stage 3).
     working = calibration.model if calibration is not None and calibration.level_dependent else model
@@ -587,6 +590,7 @@ def diagnose(
                                                    "linear candidates only, on the nominal model"
                                                    + ("; the calibrated model is the update" if working is not model
                                                       else ""))},
+        "linear_calibration_skipped": calibration_outcome.value if calibration is None else None,
         "decision": decision,
         "even_term_test": even_not_made.as_dict() if even is None else {"status": "made", **even.as_dict()},
         "split": split,
