@@ -289,13 +289,10 @@ class CalibrationSkipped(enum.Enum):
     ONE_LEVEL = "the estimation runs have fewer than two force levels: a level dependence cannot be judged"
     NO_MODE = "no observed mode lies in the analysis band"
     LOWEST_AT_NOISE = "the nominal model reproduces the lowest level to within its noise"
-    LOWEST_MISSED_MOST = ("the nominal model misses the lowest level most, by more than 10 % of the others' "
-                          "smallest gap: the effect is strongest there (a Coulomb joint), and a linear calibration "
-                          "would absorb it")
+    LOWEST_MISSED_MOST = (f"the nominal model misses the lowest level most, by more than {LEVEL_SPREAD:.0%} of the "
+                          "others' smallest gap: the effect is strongest there (a Coulomb joint), and a linear "
+                          "calibration would absorb it")
     NO_PLAUSIBLE_FACTORS = "no connection or mode keeps a plausible factor, or the calibration's fit failed"
-
-    def as_dict(self) -> dict[str, Any]:
-        return {"status": "skipped", "reason": self.value}
 
 
 def lowest_missed_most(lowest_gap: float, gaps: Sequence[float]) -> bool:
