@@ -84,9 +84,9 @@ def test_the_tongue_is_followed_from_the_resonance_by_a_seeded_jump(narrow_branc
     """Both sides of the 3:1 tongue, started at the located resonance, against scipy's orbits.
 
     The tongue lies at f_2 / 3 while mode 2 takes up energy; the reference (scipy DOP853, via
-    tests/reference.py) re-converges every tongue point at its energy from a perturbed start and
-    checks the periodicity of every point with its own integrator; it re-converges the first, the
-    middle and the last point of each side at their energies from a perturbed start.
+    tests/reference.py) checks the periodicity of every tongue point with its own integrator, and
+    re-converges the first, the middle and the last point of each side at their energies from a
+    perturbed start.
     """
     path, points, parent = narrow_branch
     f2_over_3 = np.sqrt(np.linalg.eigvalsh([[1.05, -0.05], [-0.05, 9.65]])[1]) / (2 * np.pi) / 3
