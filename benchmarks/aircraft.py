@@ -122,6 +122,10 @@ def main() -> None:
                         help="also time the backbone and tongue without stability analysis")
     parser.add_argument("--shooting", choices=("brake", "whole"), default="brake",
                         help="half-period shooting of brake orbits (torchnnm.brake_shooting) or whole-period")
+    parser.add_argument("--resonances", choices=("located", "bracketed"), default="located",
+                        help="internal resonances that change no multiplier count at the points: located, or "
+                             "bracketed between two points at the secant estimate "
+                             "(DetectionConfig.locate_resonances); changes of stability are located either way")
     parser.add_argument("--skip-breakdown", action="store_true",
                         help="only the continuation runs and the accuracy check (items 4 and 5)")
     args = parser.parse_args()
@@ -146,12 +150,13 @@ def main() -> None:
     start = linear_mode_start(model, mode)
     shooting = BrakeShootingProblem if args.shooting == "brake" else ShootingProblem
     problem = shooting(Flow(model, integrator), VelocityPhase(start.phase_dof, model.n_dofs))
-    print(f"shooting: {args.shooting}")
+    print(f"shooting: {args.shooting}; internal resonances {args.resonances}")
     results = {}
     for detection in (False, True) if args.without_stability else (True,):
         # a converged point keeps the Jacobian of its last iterate when that was within sqrt(tol)
         config = ContinuationConfig(newton=NewtonConfig(reuse_final_jacobian=True),
-                                    detection=DetectionConfig(enabled=detection),
+                                    detection=DetectionConfig(enabled=detection,
+                                                              locate_resonances=args.resonances == "located"),
                                     stop=StopConfig(max_points=400))
         runs = [backbone_and_tongue(problem, start, config, tongue_hz, args.tongue_points)
                 for _ in range(args.backbone_repeats)]

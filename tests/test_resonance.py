@@ -19,7 +19,8 @@ from torchnnm.continuation import Continuation, ContinuationConfig, StopConfig, 
 from torchnnm.flow import Flow
 from torchnnm.integrators import TorchdiffeqIntegrator
 from torchnnm.io import load_model
-from torchnnm.resonance import ResonanceWatch
+from torchnnm.events import Probe
+from torchnnm.resonance import ResonanceWatch, bracketed_resonance
 from torchnnm.shooting import ShootingProblem, VelocityPhase
 from torchnnm.tongues import follow_branch_points, resonance_ratio
 
@@ -78,6 +79,44 @@ def test_the_watch_reports_the_tongue_between_the_points_that_bracket_it(narrow_
     assert abs(orbit.freq_hz - f2_over_3) / f2_over_3 < 2e-4
     assert abs(np.trace(monodromy) - 4.0) < 1e-4
 
+
+
+def _probe(point, watch):
+    """What the resonance test needs of a converged point (the controller's probe)."""
+    return Probe(energy=point.energy, freq_hz=point.freq_hz, period=point.period, arclength=point.arclength,
+                 energy_slope=0.0, period_slope=0.0, floquet=point.floquet, z0=point.z0, tangent=point.tangent,
+                 y=point.z0, resonance=watch.rotation(point.monodromy))
+
+
+def test_a_bracketed_resonance_is_estimated_between_its_points_and_seeds_the_tongue(narrow_branch):
+    """With ``locate_resonances`` off the passage is reported from the two points alone. Reference:
+    scipy's orbits at 20 energies across the step, where the pair of mode 2 comes nearest +1 (trace
+    of the monodromy nearest 4). The secant estimate must place it to a tenth of the step, and the
+    tongue's seed from the nearer point must converge onto f_2 / 3 (the tongue)."""
+    path, points, parent = narrow_branch
+    f2_over_3 = np.sqrt(np.linalg.eigvalsh([[1.05, -0.05], [-0.05, 9.65]])[1]) / (2 * np.pi) / 3
+    after_point = next(e for p in points for e in p.events).after_point
+    before, after = points[after_point], points[after_point + 1]
+    model = load_model(path)
+    watch = ResonanceWatch.for_branch(model, points[0].z0, points[0].freq_hz, max_ratio=11.5, coupling_tol=1e-3)
+    (position,) = watch.crossings(*watch.rotation(before.monodromy), *watch.rotation(after.monodromy))
+    event = bracketed_resonance(position, watch, _probe(before, watch), _probe(after, watch), after_point=after_point)
+    assert event.status == "bracketed" and event.mode == 2 and event.after_point == after_point
+    ref_model = reference.read_model(path)
+    orbit = reference.orbit_at_energy(ref_model, before.z0.numpy(), before.period, before.energy)
+    energies, distance = np.linspace(before.energy, after.energy, 21)[1:], []
+    for energy in energies:
+        orbit = reference.orbit_at_energy(ref_model, orbit.z0, orbit.period, energy)
+        distance.append(abs(np.trace(reference.flow(ref_model, orbit.z0, orbit.period, with_monodromy=True)[1]) - 4))
+    passage = energies[int(np.argmin(distance))]
+    assert abs(event.energy - passage) < 0.1 * (after.energy - before.energy)
+    nearer = before if abs(event.energy - before.energy) < abs(event.energy - after.energy) else after
+    assert torch.equal(event.z0, nearer.z0) and event.period == nearer.period
+    state = parent.tongue_state(event, energy_share=0.05, sign=1)
+    assert state is not None
+    assert abs(state.point.freq_hz - f2_over_3) < 5e-5 * f2_over_3
+    end = reference.flow(reference.read_model(path), state.point.z0.numpy(), state.point.period)[0]
+    assert np.linalg.norm(end - state.point.z0.numpy()) < 1e-6 * np.linalg.norm(state.point.z0.numpy())
 
 
 def test_the_tongue_is_followed_from_the_resonance_by_a_seeded_jump(narrow_branch):

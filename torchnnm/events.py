@@ -30,6 +30,10 @@ import torch
 from .floquet import FloquetResult
 
 EventType = Literal["fold", "bp", "pd", "ns"]
+EventStatus = Literal["located", "guess", "bracketed"]
+"""located: the bracket was shrunk below ``locate_tol``; guess: localisation stopped before (a probe
+failed, or ``max_bisections``); bracketed: not localised (an internal resonance with
+``DetectionConfig.locate_resonances`` off), known to lie between two points of the branch."""
 EVENT_COLUMNS = ("type", "energy", "freq_hz", "arclength", "status", "detail", "after_point",
                  "period", "multipliers_before", "multipliers_after")
 
@@ -52,6 +56,12 @@ class DetectionConfig:
         each halving costs a corrected point with its multipliers, and no branch is switched there
         (on the aircraft a 1e-5 bracket took ~15 halvings per event); a followed pair has a smooth
         test function and is located to ``locate_tol``
+    locate_resonances : shrink the bracket of each internal resonance the watch sees; off, a
+        passage that the multiplier counts do not see (no change of stability at the points) is
+        reported ``bracketed`` at the secant root of its rotation, with no corrected point: on the
+        548-DOF aircraft such localisations took 3-15 corrections each and most of the backbone's
+        time. Changes of stability (bp, pd, ns on the counts) and folds are located either way, and
+        a tongue can be switched onto from a bracketed resonance (its seed is a jump).
     """
 
     enabled: bool = True
@@ -60,6 +70,7 @@ class DetectionConfig:
     resonance_max_ratio: float = 11.5
     resonance_coupling_tol: float = 1e-3
     ns_locate_tol: float = 1e-3
+    locate_resonances: bool = True
 
     def __post_init__(self) -> None:
         if not self.ns_locate_tol > 0:
@@ -95,9 +106,11 @@ class Probe:
 class Event:
     """A special point between branch points ``after_point`` and ``after_point + 1``.
 
-    type : fold | bp | pd | ns;  status : located | guess
+    type : fold | bp | pd | ns;  status : :data:`EventStatus`
     detail : e.g. "energy fold", "1 pair at +1"
-    energy [J], freq_hz [Hz], period [s], arclength : location of the (located) point
+    energy [J], freq_hz [Hz], period [s], arclength : location of the (located) point; of a
+        ``bracketed`` event, energy, freq_hz and arclength are the secant estimate between the
+        bracket's points and period, z0 and tangent those of the point nearer it
     multipliers_before / multipliers_after : non-trivial multipliers at the bracket ends
     z0 : the located orbit;  tangent : scaled direction of the parent branch there (branch
         switching starts along the null vector orthogonal to it)
@@ -106,7 +119,7 @@ class Event:
     """
 
     type: EventType
-    status: Literal["located", "guess"]
+    status: EventStatus
     detail: str
     after_point: int
     energy: float
@@ -252,7 +265,7 @@ def locate(
     return event_at(best, type_name, status, detail, a, b, after_point=after_point)
 
 
-def event_at(best: Probe, type_name: EventType, status: Literal["located", "guess"], detail: str,
+def event_at(best: Probe, type_name: EventType, status: EventStatus, detail: str,
              a: Probe, b: Probe, *, after_point: int, mode: int | None = None) -> Event:
     """The event at probe ``best`` of the bracket ``(a, b)``."""
     return Event(

@@ -25,7 +25,7 @@ the first orbit of the branch; a mode the nonlinearity does not load cannot form
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -152,3 +152,23 @@ def locate_resonance(
                     f"multiplier pair of {name} passed +1 (internal resonance; unstable stretch, "
                     f"if any, narrower than locate_tol{closest_text})", a, b, after_point=after_point,
                     mode=int(watch.numbers[position]))
+
+
+def bracketed_resonance(position: int, watch: ResonanceWatch, a: Probe, b: Probe, *, after_point: int) -> Event:
+    """The resonance of the watched mode at ``position`` between ``a`` and ``b``, not localised.
+
+    Its energy, frequency and arclength are the secant estimate, where the line through the mode's
+    rotation test function at ``a`` and ``b`` vanishes; its orbit (``z0``, ``period``, ``tangent``)
+    is the nearer point's, from which :meth:`~torchnnm.continuation.Continuation.tongue_state` can
+    seed the tongue. No multiplier is checked at the passage (:func:`locate_resonance` does).
+    """
+    sine_a, sine_b = float(a.resonance[0][position]), float(b.resonance[0][position])
+    share = sine_a / (sine_a - sine_b)  # in [0, 1]: the sines have opposite signs
+    nearer = a if share < 0.5 else b
+    event = event_at(nearer, "bp", "bracketed",
+                     f"multiplier pair of {watch.describe(position, a.freq_hz)} passed +1 between points "
+                     f"{after_point} and {after_point + 1} (internal resonance, not located: "
+                     "locate_resonances is off)", a, b, after_point=after_point, mode=int(watch.numbers[position]))
+    return replace(event, energy=a.energy + share * (b.energy - a.energy),
+                   freq_hz=a.freq_hz + share * (b.freq_hz - a.freq_hz),
+                   arclength=a.arclength + share * (b.arclength - a.arclength))

@@ -20,7 +20,7 @@ from ..floquet import FloquetResult, floquet_analysis
 from ..integrators.base import state_scale
 from ..model import StructuralModel
 from ..newton import CorrectionResult, UnknownScaling, correct, correct_at_period, scaled_jacobian
-from ..resonance import ResonanceWatch, locate_resonance
+from ..resonance import ResonanceWatch, bracketed_resonance, locate_resonance
 from ..shooting import ShootingEvaluation, ShootingProblem
 from .config import ContinuationConfig
 from .step_size import next_step_size, retry_step_size
@@ -457,6 +457,9 @@ class Continuation:
         if watch is not None and trusted and "bp" not in kinds and "energy fold" not in kinds:
             assert probe_a.resonance is not None and probe_b.resonance is not None
             for position in watch.crossings(*probe_a.resonance, *probe_b.resonance):
+                if not detection.locate_resonances:
+                    events.append(bracketed_resonance(position, watch, probe_a, probe_b, after_point=a.index))
+                    continue
                 event = locate_resonance(position, watch, probe_a, probe_b, sigma_b, probe_at,
                                          scale=float(y_a.norm()), after_point=a.index, config=detection)
                 if event is not None:
