@@ -131,3 +131,42 @@ def test_a_jacobian_is_only_kept_after_a_correction_from_a_small_residual(duffin
     print(f"tol {tol:g}: residuals {kept.residual_history}, Jacobian kept: {kept_jacobian}")
     assert kept.converged and kept_jacobian == (last <= math.sqrt(tol))
     assert kept_jacobian == (tol == 1e-10)
+
+
+def _counting_tangents(problem):
+    """Count the flow evaluations that integrate the tangents (a monodromy)."""
+    calls = {"with": 0}
+    evaluate = problem.flow.evaluate
+
+    def counting(*args, with_monodromy=True, **kwargs):
+        calls["with"] += with_monodromy
+        return evaluate(*args, with_monodromy=with_monodromy, **kwargs)
+
+    problem.flow.evaluate = counting
+    return calls
+
+
+@pytest.mark.parametrize("neighbour", [1.45, 0.3])
+def test_chord_corrections_reach_the_same_orbit_with_its_own_monodromy(duffing_model, neighbour):
+    """chord_from: the Jacobian of a nearby orbit (A = 1.45) drives the corrections from the guess at
+    A = 1.5 with one tangent integration (at the converged orbit); a far one (A = 0.3) does not
+    contract and Newton takes over. Either way: the exact Duffing period, and the monodromy of the
+    converged orbit itself, against a fresh evaluation there."""
+    problem = _problem(duffing_model)
+    near = _correct(problem, *_guess(neighbour), config=NewtonConfig(tol=1e-10)).evaluation
+    calls = _counting_tangents(problem)
+    z0, period = _guess(1.5)
+    chord = _correct(problem, z0, period, config=NewtonConfig(tol=1e-10), chord_from=near)
+    chord_calls, calls["with"] = calls["with"], 0
+    plain = _correct(problem, z0, period, config=NewtonConfig(tol=1e-10))
+    assert chord.converged, chord.message
+    assert len(chord.residual_history) == chord.iterations + 1
+    assert all(later < earlier for earlier, later in zip(chord.residual_history, chord.residual_history[1:]))
+    exact = duffing_period(chord.evaluation.z0[0].item())
+    assert abs(chord.evaluation.period - exact) / exact < 1e-8
+    own = problem.flow.evaluate(chord.evaluation.z0, chord.evaluation.period).monodromy
+    torch.testing.assert_close(chord.evaluation.flow.monodromy, own, rtol=0, atol=1e-12)
+    if neighbour == 1.45:
+        assert chord_calls == 1 < calls["with"]
+    else:
+        assert chord_calls > 1
