@@ -166,7 +166,6 @@ def correct(
     config: NewtonConfig,
     tangent: torch.Tensor | None = None,
     energy: float | None = None,
-    chord_from: ShootingEvaluation | None = None,
 ) -> CorrectionResult:
     """Correct the guess ``(z0, period)`` onto a periodic orbit.
 
@@ -177,31 +176,17 @@ def correct(
     tangent : (2n + 1,) unit predictor direction in scaled unknowns; adds the orthogonality row
     energy : target energy [J]; adds the row ``E(z0) = energy`` (instead of ``tangent``), which
         picks the orbit of the family at that energy; converged also needs ``|E / energy - 1| < tol``
-    chord_from : an evaluation of the same problem (with its Jacobian) near the guess: the first
-        corrections keep that Jacobian and integrate the trajectory alone, as long as each lowers
-        the residual to at most :data:`CHORD_CONTRACTION` of the last (the chord method); Newton
-        goes on from the best iterate. Either way the result carries the monodromy of its own
-        final iterate (or of the one before it, as ``config.reuse_final_jacobian`` says).
     """
     if energy is not None and (tangent is not None or not energy > 0):
         raise ValueError(f"energy must be positive and excludes tangent, got energy={energy}, tangent given: "
                          f"{tangent is not None}")
     history: list[float] = []
-    n_rhs, chord_steps = 0, 0
+    n_rhs = 0
     tol = config.tolerance_for(problem.flow.integrator)
-
-    def outcome(converged: bool, evaluation: ShootingEvaluation | None, iteration: int,
-                message: str) -> CorrectionResult:
-        return CorrectionResult(converged, evaluation, chord_steps + iteration, tuple(history), n_rhs, message)
-
     try:
-        if chord_from is not None:
-            z0, period, n_rhs, chord_steps = _chord_iterations(problem, z0, period, chord_from, scaling=scaling,
-                                                               tangent=tangent, energy=energy, tol=tol,
-                                                               history=history)
         evaluation = problem.evaluate(z0, period)
     except IntegrationError as err:
-        return outcome(False, None, 0, f"the guess could not be integrated: {err}")
+        return CorrectionResult(False, None, 0, (), n_rhs, f"the guess could not be integrated: {err}")
     n_rhs += evaluation.flow.n_rhs_evals
     for iteration in range(config.max_iterations + 1):
         residual = evaluation.relative_residual
@@ -210,23 +195,34 @@ def correct(
         energy_row = None if energy is None else _energy_row(problem, evaluation.z0, scaling, energy)
         energy_ok = energy_row is None or abs(float(energy_row[1])) < tol
         if residual < tol and phase_ok and energy_ok:
-            return outcome(True, evaluation, iteration, "converged")
+            return CorrectionResult(True, evaluation, iteration, tuple(history), n_rhs, "converged")
         if not torch.isfinite(evaluation.residual).all():
-            return outcome(False, evaluation, iteration, "residual is not finite (the orbit blew up)")
+            return CorrectionResult(False, evaluation, iteration, tuple(history), n_rhs,
+                                    "residual is not finite (the orbit blew up)")
         if residual > config.divergence_factor * min(history):
-            return outcome(False, evaluation, iteration, f"diverging: residual {residual:.3g} vs best {min(history):.3g}")
+            return CorrectionResult(False, evaluation, iteration, tuple(history), n_rhs,
+                                    f"diverging: residual {residual:.3g} vs best {min(history):.3g}")
         stalls = sum(later >= earlier for earlier, later in zip(history, history[1:]))
         if stalls >= config.max_stalls:
-            return outcome(False, evaluation, iteration,
-                           f"stalled: residual did not decrease in {stalls} iterations "
-                           f"(history {', '.join(f'{r:.2g}' for r in history)})")
+            return CorrectionResult(False, evaluation, iteration, tuple(history), n_rhs,
+                                    f"stalled: residual did not decrease in {stalls} iterations "
+                                    f"(history {', '.join(f'{r:.2g}' for r in history)})")
         if iteration == config.max_iterations:
             break
-        z0, period = scaling.from_scaled(scaling.to_scaled(evaluation.z0, evaluation.period)
-                                         + _correction(evaluation, scaling, tangent, energy_row))
+        matrix = scaled_jacobian(evaluation, scaling)
+        rhs = -_scaled_residual(evaluation, scaling)
+        if tangent is not None:
+            matrix = torch.cat([matrix, tangent.unsqueeze(0)], dim=0)
+            rhs = torch.cat([rhs, rhs.new_zeros(1)])
+        if energy_row is not None:
+            matrix = torch.cat([matrix, energy_row[0].unsqueeze(0)], dim=0)
+            rhs = torch.cat([rhs, -energy_row[1].reshape(1)])
+        step = _moore_penrose_solve(matrix, rhs, drop_smallest=tangent is None and energy_row is None)
+        y = scaling.to_scaled(evaluation.z0, evaluation.period) + step
+        z0, period = scaling.from_scaled(y)
         if not period > 0:
-            return outcome(False, evaluation, iteration + 1,
-                           f"the correction made the period non-positive ({period:.3g} s)")
+            return CorrectionResult(False, evaluation, iteration + 1, tuple(history), n_rhs,
+                                    f"the correction made the period non-positive ({period:.3g} s)")
         try:
             if config.reuse_final_jacobian and residual <= math.sqrt(tol):
                 trial = problem.evaluate(z0, period, jacobian_of=evaluation)
@@ -234,70 +230,16 @@ def correct(
                 if trial.relative_residual < tol and \
                         abs(float(_scaled_residual(trial, scaling)[-1])) < tol:
                     history.append(trial.relative_residual)
-                    return outcome(True, trial, iteration + 1, "converged (Jacobian of the last iterate kept)")
+                    return CorrectionResult(True, trial, iteration + 1, tuple(history), n_rhs,
+                                            "converged (Jacobian of the last iterate kept)")
             evaluation = problem.evaluate(z0, period)
         except IntegrationError as err:
-            return outcome(False, evaluation, iteration + 1, f"iterate {iteration + 1} could not be integrated: {err}")
+            return CorrectionResult(False, evaluation, iteration + 1, tuple(history), n_rhs,
+                                    f"iterate {iteration + 1} could not be integrated: {err}")
         n_rhs += evaluation.flow.n_rhs_evals
-    return outcome(False, evaluation, config.max_iterations,
-                   f"no convergence in {config.max_iterations} iterations (residual {history[-1]:.3g} > tol {tol:g})")
-
-
-CHORD_CONTRACTION = 0.25
-"""A chord correction (a kept Jacobian) is accepted while it lowers the residual to at most this share
-of the last one; past that, a Newton iteration with the iterate's own Jacobian costs less than the
-chord iterations that a slower contraction needs."""
-CHORD_MAX_ITERATIONS = 20
-"""Cap on chord corrections: from a residual of 1e-2 a contraction of 0.25 reaches 1e-9 in 12."""
-
-
-def _correction(evaluation: ShootingEvaluation, scaling: UnknownScaling, tangent: torch.Tensor | None,
-                energy_row: tuple[torch.Tensor, torch.Tensor] | None) -> torch.Tensor:
-    """The Moore-Penrose correction ``(2n + 1,)`` of the scaled unknowns from ``evaluation`` and its
-    Jacobian, with the orthogonality row of ``tangent`` or the energy row."""
-    matrix = scaled_jacobian(evaluation, scaling)
-    rhs = -_scaled_residual(evaluation, scaling)
-    if tangent is not None:
-        matrix = torch.cat([matrix, tangent.unsqueeze(0)], dim=0)
-        rhs = torch.cat([rhs, rhs.new_zeros(1)])
-    if energy_row is not None:
-        matrix = torch.cat([matrix, energy_row[0].unsqueeze(0)], dim=0)
-        rhs = torch.cat([rhs, -energy_row[1].reshape(1)])
-    return _moore_penrose_solve(matrix, rhs, drop_smallest=tangent is None and energy_row is None)
-
-
-def _chord_iterations(problem: ShootingProblem, z0: torch.Tensor, period: float, chord_from: ShootingEvaluation,
-                      *, scaling: UnknownScaling, tangent: torch.Tensor | None, energy: float | None, tol: float,
-                      history: list[float]) -> tuple[torch.Tensor, float, int, int]:
-    """Chord corrections from ``(z0, period)`` with the Jacobian of ``chord_from`` (see :func:`correct`).
-
-    Returns the best iterate ``(z0, period)``, the vector-field evaluations spent and the corrections
-    kept; ``history`` gets the residuals of the iterates before the best one (whose own residual the
-    Newton iterations that follow record). Raises ``IntegrationError`` only for the guess itself.
-    """
-    evaluation = problem.evaluate(z0, period, jacobian_of=chord_from)
-    n_rhs, kept = evaluation.flow.n_rhs_evals, 0
-    for _ in range(CHORD_MAX_ITERATIONS):
-        residual = evaluation.relative_residual
-        energy_row = None if energy is None else _energy_row(problem, evaluation.z0, scaling, energy)
-        if not math.isfinite(residual) or residual < tol:
-            break
-        z_next, period_next = scaling.from_scaled(scaling.to_scaled(evaluation.z0, evaluation.period)
-                                                  + _correction(evaluation, scaling, tangent, energy_row))
-        if not period_next > 0:
-            break
-        try:
-            trial = problem.evaluate(z_next, period_next, jacobian_of=chord_from)
-        except IntegrationError:
-            break
-        n_rhs += trial.flow.n_rhs_evals
-        if not trial.relative_residual < residual:
-            break
-        history.append(residual)
-        evaluation, kept = trial, kept + 1
-        if not trial.relative_residual <= CHORD_CONTRACTION * residual:
-            break
-    return evaluation.z0, evaluation.period, n_rhs, kept
+    return CorrectionResult(False, evaluation, config.max_iterations, tuple(history), n_rhs,
+                            f"no convergence in {config.max_iterations} iterations "
+                            f"(residual {history[-1]:.3g} > tol {tol:g})")
 
 
 def correct_at_period(

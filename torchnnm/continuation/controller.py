@@ -9,7 +9,7 @@ from __future__ import annotations
 import logging
 import math
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -166,8 +166,6 @@ class Continuation:
         self._watch: ResonanceWatch | None = None
         self._watch_built = False
         self._watch_origin = watch_origin
-        # the last accepted point's index and evaluation: its Jacobian starts localisation probes
-        self._last_evaluation: tuple[int, ShootingEvaluation] | None = None
 
     def __iter__(self) -> Iterator[BranchPoint]:
         config = self.config
@@ -225,12 +223,10 @@ class Continuation:
                     if point.energy < self.config.stop.energy_max < new_point.energy:
                         new_point = self._end_at_energy_max(problem, point, new_point, scaling) or new_point
                     if new_point.floquet is not None:
-                        events, located_cost = self._events(point, new_point, problem, scaling, step_length,
-                                                            folds=not state.at_branch_point,
-                                                            evaluation_b=result.evaluation)
+                        events, located_cost = self._events(point, new_point, problem, scaling,
+                                                            step_length, folds=not state.at_branch_point)
                         new_point = replace(new_point, events=tuple(events),
                                             n_rhs_evals=new_point.n_rhs_evals + located_cost)
-                    self._last_evaluation = (new_point.index, result.evaluation)
                     yield new_point
                     self.problem = problem
                     ds_next = next_step_size(ds, result.iterations, self.config.step)
@@ -417,13 +413,8 @@ class Continuation:
         sigma_b: float,
         *,
         folds: bool,
-        evaluation_b: ShootingEvaluation,
     ) -> tuple[list[Event], int]:
-        """Events between consecutive points ``a`` and ``b``, and the evaluations spent locating them.
-
-        A probe for an event of :data:`CHORD_KINDS` starts with chord corrections on the Jacobian
-        of the converged orbit nearest to it in pseudo-arclength (``a``, ``b`` or an earlier probe):
-        it converges to the same tolerance and integrates the tangents about once."""
+        """Events between consecutive points ``a`` and ``b``, and the evaluations spent locating them."""
         detection = self.config.detection
         if not detection.enabled:
             return [], 0
@@ -437,33 +428,23 @@ class Continuation:
         probe_a, probe_b = self._probe(a, scaling), self._probe(b, scaling)
         y_a = scaling.to_scaled(a.z0, a.period)
         spent = [0]
-        converged = [(sigma_b, evaluation_b)]
-        if self._last_evaluation is not None and self._last_evaluation[0] == a.index:
-            converged.append((0.0, self._last_evaluation[1]))
 
-        def probes(kind: str) -> Callable[[float, torch.Tensor, bool], Probe | None]:
-            chord = kind in CHORD_KINDS
-
-            def probe_at(sigma: float, guess: torch.Tensor, with_floquet: bool) -> Probe | None:
-                z_guess, period_guess = scaling.from_scaled(guess)
-                nearest = min(converged, key=lambda known: abs(known[0] - sigma))[1] if chord else None
-                result = correct(problem, z_guess, period_guess, scaling=scaling,
-                                 config=self.config.newton, tangent=a.tangent, chord_from=nearest)
-                spent[0] += result.n_rhs_evals
-                if not result.converged:
-                    return None
-                converged.append((sigma, result.evaluation))
-                tangent = self._tangent(result.evaluation, scaling, previous=a.tangent)
-                y = scaling.to_scaled(result.evaluation.z0, result.evaluation.period)
-                point = self._point(result, a.index, tangent, 0.0, a.arclength + float((y - y_a).norm()),
-                                    0, 0, scaling, with_floquet=with_floquet)
-                return self._probe(point, scaling)
-
-            return probe_at
+        def probe_at(sigma: float, guess: torch.Tensor, with_floquet: bool) -> Probe | None:
+            z_guess, period_guess = scaling.from_scaled(guess)
+            result = correct(problem, z_guess, period_guess, scaling=scaling,
+                             config=self.config.newton, tangent=a.tangent)
+            spent[0] += result.n_rhs_evals
+            if not result.converged:
+                return None
+            tangent = self._tangent(result.evaluation, scaling, previous=a.tangent)
+            y = scaling.to_scaled(result.evaluation.z0, result.evaluation.period)
+            point = self._point(result, a.index, tangent, 0.0, a.arclength + float((y - y_a).norm()),
+                                0, 0, scaling, with_floquet=with_floquet)
+            return self._probe(point, scaling)
 
         kinds = detect(probe_a, probe_b)
         events = [
-            locate(kind, probe_a, probe_b, sigma_b, probes(kind), scale=float(y_a.norm()), after_point=a.index,
+            locate(kind, probe_a, probe_b, sigma_b, probe_at, scale=float(y_a.norm()), after_point=a.index,
                    config=detection)
             for kind in kinds
             if folds or not kind.endswith("fold")
@@ -479,7 +460,7 @@ class Continuation:
                 if not detection.locate_resonances:
                     events.append(bracketed_resonance(position, watch, probe_a, probe_b, after_point=a.index))
                     continue
-                event = locate_resonance(position, watch, probe_a, probe_b, sigma_b, probes("resonance"),
+                event = locate_resonance(position, watch, probe_a, probe_b, sigma_b, probe_at,
                                          scale=float(y_a.norm()), after_point=a.index, config=detection)
                 if event is not None:
                     events.append(event)
@@ -579,13 +560,6 @@ def _other_family(model: StructuralModel, guess: torch.Tensor, point: BranchPoin
                 f"shape, limit {START_MAC}; harmonic {point.harmonic}, expected 1) at {point.energy:.4g} J: "
                 "start at a lower energy (the default) and let the continuation go up")
     return None
-
-
-CHORD_KINDS = ("ns", "pd", "frequency fold")
-"""Events whose probes start with chord corrections (:func:`~torchnnm.newton.correct`'s
-``chord_from``): the shooting Jacobian is regular there. At a bp, an energy fold or an internal
-resonance two families meet, and a Jacobian kept from a bracket end can lead a probe onto the other
-one (it did at the first bp of the 2-DOF S11+: the located point left the family)."""
 
 
 def _merge_fold_crossings(events: list[Event], tol: float) -> list[Event]:
