@@ -18,7 +18,10 @@ Needs the model files written by ``experiments/aircraft_build.py``. Prints
    stability, event detection, the internal-resonance watch and event localisation at the
    default tolerances (``--without-stability`` adds the same run without them: the computation
    the seed timed); each converged point keeps the Jacobian of its last Newton iterate when that
-   iterate was within ``sqrt(tol)`` (``NewtonConfig.reuse_final_jacobian``);
+   iterate was within ``sqrt(tol)`` (``NewtonConfig.reuse_final_jacobian``). Changes of stability
+   and folds are located; internal resonances that change no multiplier count at the points are
+   reported bracketed at their secant estimate (``--resonances located`` locates them too, as
+   ``DetectionConfig``'s default does; on this model that more than doubles the backbone's time);
 5. the accuracy of the frequencies: the second, middle and last point of the backbone and of the
    tongue corrected again at their energies with the splitting at 4x the steps,
 
@@ -122,7 +125,7 @@ def main() -> None:
                         help="also time the backbone and tongue without stability analysis")
     parser.add_argument("--shooting", choices=("brake", "whole"), default="brake",
                         help="half-period shooting of brake orbits (torchnnm.brake_shooting) or whole-period")
-    parser.add_argument("--resonances", choices=("located", "bracketed"), default="located",
+    parser.add_argument("--resonances", choices=("located", "bracketed"), default="bracketed",
                         help="internal resonances that change no multiplier count at the points: located, or "
                              "bracketed between two points at the secant estimate "
                              "(DetectionConfig.locate_resonances); changes of stability are located either way")
