@@ -15,11 +15,11 @@ import torch
 
 import reference
 from conftest import model_toml
-from torchnnm.continuation import Continuation, ContinuationConfig, StopConfig, linear_mode_start
+from torchnnm.continuation import Continuation, ContinuationConfig, ContinuationState, StopConfig, linear_mode_start
 from torchnnm.flow import Flow
 from torchnnm.integrators import TorchdiffeqIntegrator
 from torchnnm.io import load_model
-from torchnnm.events import Probe
+from torchnnm.events import DetectionConfig, Probe
 from torchnnm.resonance import ResonanceWatch, bracketed_resonance
 from torchnnm.shooting import ShootingProblem, VelocityPhase
 from torchnnm.tongues import follow_branch_points, resonance_ratio
@@ -91,7 +91,8 @@ def _probe(point, watch):
 def test_a_bracketed_resonance_is_estimated_between_its_points_and_seeds_the_tongue(narrow_branch):
     """With ``locate_resonances`` off the passage is reported from the two points alone. Reference:
     scipy's orbits at 20 energies across the step, where the pair of mode 2 comes nearest +1 (trace
-    of the monodromy nearest 4). The secant estimate must place it to a tenth of the step, and the
+    of the monodromy nearest 4). The secant estimate must place it to a tenth of the step, from
+    the two points and from the controller's own step with ``locate_resonances`` off, and the
     tongue's seed from the nearer point must converge onto f_2 / 3 (the tongue)."""
     path, points, parent = narrow_branch
     f2_over_3 = np.sqrt(np.linalg.eigvalsh([[1.05, -0.05], [-0.05, 9.65]])[1]) / (2 * np.pi) / 3
@@ -110,6 +111,15 @@ def test_a_bracketed_resonance_is_estimated_between_its_points_and_seeds_the_ton
         distance.append(abs(np.trace(reference.flow(ref_model, orbit.z0, orbit.period, with_monodromy=True)[1]) - 4))
     passage = energies[int(np.argmin(distance))]
     assert abs(event.energy - passage) < 0.1 * (after.energy - before.energy)
+    # the controller with locate_resonances off, one step from the point before (same step size)
+    config = ContinuationConfig(stop=StopConfig(energy_max=0.03, max_points=60),
+                                detection=DetectionConfig(locate_resonances=False))
+    resumed = Continuation(parent.problem, before.z0, before.period, config,
+                           resume=ContinuationState(before, after.step_size, parent.scaling),
+                           watch_origin=(points[0].z0, points[0].freq_hz))
+    step = next(iter(resumed))
+    assert [(e.type, e.status, e.mode, e.after_point) for e in step.events] == [("bp", "bracketed", 2, after_point)]
+    assert abs(step.events[0].energy - passage) < 0.1 * (step.energy - before.energy)
     nearer = before if abs(event.energy - before.energy) < abs(event.energy - after.energy) else after
     assert torch.equal(event.z0, nearer.z0) and event.period == nearer.period
     state = parent.tongue_state(event, energy_share=0.05, sign=1)
