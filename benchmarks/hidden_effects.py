@@ -23,9 +23,10 @@ linear_damping_error        the truth has extra modal damping ``dzeta`` on one i
 none                        nothing
 ==========================  =====================================================================
 
-Time histories: ``scipy.integrate.solve_ivp`` (DOP853, rtol 1e-8) of the full nonlinear equations
-``M x'' + C x' + K x + b f(d, v, z) = e F(t)`` under a linear swept sine with cosine ramps, plus a
-tail of zero force; accelerations are evaluated from the equations of motion at the sample times.
+Time histories: ``scipy.integrate.solve_ivp`` (DOP853, rtol 1e-8; Radau where DOP853 stops on a
+stiff stretch) of the full nonlinear equations ``M x'' + C x' + K x + b f(d, v, z) = e F(t)`` under
+a linear swept sine with cosine ramps, plus a tail of zero force; accelerations are evaluated from
+the equations of motion at the sample times.
 Stepped-sine FRFs: a multi-harmonic balance (5 harmonics, alternating frequency/time, the linear
 structure condensed onto the connection's deflection), natural continuation stepping up in
 frequency, first-harmonic accelerance ``-w^2 X_1 / F``.
@@ -473,6 +474,11 @@ def simulate(system: TrueSystem, force, times: np.ndarray, *, scale_x: np.ndarra
     energy_scale = float(np.max(np.abs(force(times)))) * float(np.max(scale_v)) * (times[-1] - times[0]) + 1e-30
     atol = np.concatenate([scale_x, scale_v, np.ones(n_int), np.full(3, energy_scale)]) * rtol
     solution = solve_ivp(rhs, (times[0], times[-1]), y0, method="DOP853", t_eval=times, rtol=rtol, atol=atol)
+    if not solution.success:  # a stiff stretch (a stuck joint, a hard contact): the implicit method
+        solution = solve_ivp(rhs, (times[0], times[-1]), y0, method="Radau", t_eval=times, rtol=rtol, atol=atol)
+    if not solution.success:
+        raise RuntimeError(f"solve_ivp (DOP853, then Radau) stopped at t = {solution.t[-1]:.4g} s of "
+                           f"{times[-1]:.4g} s: {solution.message}")
     y = solution.y
     x, v = y[:n], y[n:2 * n]
     z = y[2 * n:2 * n + n_int]
