@@ -210,18 +210,25 @@ def main(argv: list[str] | None = None) -> None:
     began = time.perf_counter()
     args.cache.mkdir(parents=True, exist_ok=True)
     missing = [s for s in todo if not hidden_effects.is_complete(args.cache / s.folder_name)]
+    not_generated: dict[str, str] = {}
     if missing:
         print(f"generating {len(missing)} campaigns into {args.cache} ...", flush=True)
-        for spec in missing if args.jobs <= 1 else []:
-            hidden_effects.generate(spec, args.cache)
+        arguments = [(s, args.cache) for s in missing]
         if args.jobs > 1:
             import multiprocessing
 
             with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
-                list(pool.imap_unordered(hidden_effects._generate_one, [(s, args.cache) for s in missing]))
+                outcomes = list(pool.imap_unordered(hidden_effects._generate_one, arguments))
+        else:
+            outcomes = [hidden_effects._generate_one(argument) for argument in arguments]
+        not_generated = {name: reason for name, _, reason in outcomes if reason is not None}
+        for name, reason in not_generated.items():
+            print(f"{name}: not generated, left out of the scores: {reason}", flush=True)
+    todo = [s for s in todo if s.folder_name not in not_generated]
     generation_seconds = time.perf_counter() - began
     work = args.work or Path(tempfile.mkdtemp(prefix="diagnose_study_"))
-    results: dict[str, Any] = {"generation_seconds": generation_seconds, "work": str(work)}
+    results: dict[str, Any] = {"generation_seconds": generation_seconds, "work": str(work),
+                               "not_generated": not_generated}
     rows = diagnose_folders([args.cache / s.folder_name for s in todo], work / "testbed")
     results["testbed"] = summarise(rows)
     print_summary("test bed", results["testbed"])

@@ -414,6 +414,11 @@ class Simulation:
     message: str
 
 
+class SimulationFailed(RuntimeError):
+    """The true system's response could not be integrated over the record (it escaped: a drawn
+    softening law lost its restoring force somewhere in the sweep)."""
+
+
 def simulate(system: TrueSystem, force, times: np.ndarray, *, scale_x: np.ndarray | None = None,  # noqa: ANN001
              scale_v: np.ndarray | None = None, initial: np.ndarray | None = None, rtol: float = RTOL) -> Simulation:
     """Integrate from rest (or ``initial`` = ``[x, v, z]``) and sample at ``times`` [s].
@@ -477,8 +482,8 @@ def simulate(system: TrueSystem, force, times: np.ndarray, *, scale_x: np.ndarra
     if not solution.success:  # a stiff stretch (a stuck joint, a hard contact): the implicit method
         solution = solve_ivp(rhs, (times[0], times[-1]), y0, method="Radau", t_eval=times, rtol=rtol, atol=atol)
     if not solution.success:
-        raise RuntimeError(f"solve_ivp (DOP853, then Radau) stopped at t = {solution.t[-1]:.4g} s of "
-                           f"{times[-1]:.4g} s: {solution.message}")
+        raise SimulationFailed(f"solve_ivp (DOP853, then Radau) stopped at t = {solution.t[-1]:.4g} s of "
+                               f"{times[-1]:.4g} s: {solution.message}")
     y = solution.y
     x, v = y[:n], y[n:2 * n]
     z = y[2 * n:2 * n + n_int]
@@ -1049,11 +1054,15 @@ def specs(structures: list[str], types: list[str], seeds: int) -> list[CaseSpec]
     return [draw_spec(s, t, seed) for s in structures for t in types for seed in range(seeds)]
 
 
-def _generate_one(arguments: tuple[CaseSpec, Path]) -> tuple[str, float]:
+def _generate_one(arguments: tuple[CaseSpec, Path]) -> tuple[str, float, str | None]:
+    """Generate one campaign: its folder name, seconds, and why it could not be made (or ``None``)."""
     spec, out = arguments
     began = time.perf_counter()
-    generate(spec, out)
-    return spec.folder_name, time.perf_counter() - began
+    try:
+        generate(spec, out)
+    except SimulationFailed as err:
+        return spec.folder_name, time.perf_counter() - began, str(err)
+    return spec.folder_name, time.perf_counter() - began, None
 
 
 def generate_all(out: Path, structures: list[str], types: list[str], seeds: int, jobs: int = 1) -> list[Path]:
@@ -1062,15 +1071,17 @@ def generate_all(out: Path, structures: list[str], types: list[str], seeds: int,
     out.mkdir(parents=True, exist_ok=True)
     todo = specs(structures, types, seeds)
     arguments = [(spec, out) for spec in todo]
+    failed = set()
     if jobs > 1:
         with multiprocessing.get_context("spawn").Pool(jobs) as pool:
-            for name, seconds in pool.imap_unordered(_generate_one, arguments):
-                print(f"{name}: {seconds:.1f} s", flush=True)
+            outcomes = list(pool.imap_unordered(_generate_one, arguments))
     else:
-        for argument in arguments:
-            name, seconds = _generate_one(argument)
-            print(f"{name}: {seconds:.1f} s", flush=True)
-    return [out / spec.folder_name for spec in todo]
+        outcomes = [_generate_one(argument) for argument in arguments]
+    for name, seconds, reason in outcomes:
+        print(f"{name}: {seconds:.1f} s" + ("" if reason is None else f", not generated: {reason}"), flush=True)
+        if reason is not None:
+            failed.add(name)
+    return [out / spec.folder_name for spec in todo if spec.folder_name not in failed]
 
 
 def main(argv: list[str] | None = None) -> None:
