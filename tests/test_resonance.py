@@ -58,7 +58,24 @@ def narrow_branch(tmp_path_factory):
     return path, list(continuation), continuation
 
 
-def test_the_watch_reports_the_tongue_between_the_points_that_bracket_it(narrow_branch):
+@pytest.fixture(scope="module")
+def scipy_across_the_step(narrow_branch):
+    """Independent reference across the step that holds the resonance: scipy's orbits (DOP853, via
+    tests/reference.py) followed in energy from the point before it, at 12 energies to the point
+    after it, as ``(energy, orbit, trace of the monodromy)``."""
+    path, points, _ = narrow_branch
+    after_point = next(e for p in points for e in p.events).after_point
+    before, after = points[after_point], points[after_point + 1]
+    model = reference.read_model(path)
+    orbit = reference.orbit_at_energy(model, before.z0.numpy(), before.period, before.energy)
+    walk = []
+    for energy in np.geomspace(before.energy, after.energy, 12):
+        orbit = reference.orbit_at_energy(model, orbit.z0, orbit.period, energy)
+        walk.append((energy, orbit, np.trace(reference.flow(model, orbit.z0, orbit.period, with_monodromy=True)[1])))
+    return walk
+
+
+def test_the_watch_reports_the_tongue_between_the_points_that_bracket_it(narrow_branch, scipy_across_the_step):
     path, points, _ = narrow_branch
     f2_over_3 = np.sqrt(np.linalg.eigvalsh([[1.05, -0.05], [-0.05, 9.65]])[1]) / (2 * np.pi) / 3
     events = [e for p in points for e in p.events]
@@ -67,18 +84,12 @@ def test_the_watch_reports_the_tongue_between_the_points_that_bracket_it(narrow_
     assert event.type == "bp" and "mode 2 " in event.detail
     before, after = points[event.after_point], points[event.after_point + 1]
     assert before.freq_hz < f2_over_3 < after.freq_hz
-    # independent reference: following the family from the point before the event in energy,
-    # scipy's orbit locks onto f_2 / 3 (the tongue) with the pair of mode 2 at +1 (trace 4)
-    model = reference.read_model(path)
-    orbit = reference.orbit_at_energy(model, before.z0.numpy(), before.period, before.energy)
-    _, monodromy = reference.flow(model, orbit.z0, orbit.period, with_monodromy=True)
-    assert np.trace(monodromy) < 4.0 - 1e-3
-    for energy in np.geomspace(before.energy, after.energy, 12)[1:]:
-        orbit = reference.orbit_at_energy(model, orbit.z0, orbit.period, energy)
-    _, monodromy = reference.flow(model, orbit.z0, orbit.period, with_monodromy=True)
-    assert abs(orbit.freq_hz - f2_over_3) / f2_over_3 < 2e-4
-    assert abs(np.trace(monodromy) - 4.0) < 1e-4
-
+    # following the family from the point before the event in energy, scipy's orbit locks onto
+    # f_2 / 3 (the tongue) with the pair of mode 2 at +1 (trace 4)
+    (_, _, first_trace), (_, last, last_trace) = scipy_across_the_step[0], scipy_across_the_step[-1]
+    assert first_trace < 4.0 - 1e-3
+    assert abs(last.freq_hz - f2_over_3) / f2_over_3 < 2e-4
+    assert abs(last_trace - 4.0) < 1e-4
 
 
 def _probe(point, watch):
@@ -88,10 +99,12 @@ def _probe(point, watch):
                  y=point.z0, resonance=watch.rotation(point.monodromy))
 
 
-def test_a_bracketed_resonance_is_estimated_between_its_points_and_seeds_the_tongue(narrow_branch):
+def test_a_bracketed_resonance_is_estimated_between_its_points_and_seeds_the_tongue(narrow_branch,
+                                                                                  scipy_across_the_step):
     """With ``locate_resonances`` off the passage is reported from the two points alone. Reference:
-    scipy's orbits at 20 energies across the step, where the pair of mode 2 comes nearest +1 (trace
-    of the monodromy nearest 4). The secant estimate must place it to a tenth of the step, from
+    scipy's orbit across the step where the pair of mode 2 comes nearest +1 (trace of the monodromy
+    nearest 4; the 12 energies lie about a tenth of the step apart). The secant estimate must place
+    it to a tenth of the step, from
     the two points and from the controller's own step with ``locate_resonances`` off, and the
     tongue's seed from the nearer point must converge onto f_2 / 3 (the tongue)."""
     path, points, parent = narrow_branch
@@ -103,13 +116,7 @@ def test_a_bracketed_resonance_is_estimated_between_its_points_and_seeds_the_ton
     (position,) = watch.crossings(*watch.rotation(before.monodromy), *watch.rotation(after.monodromy))
     event = bracketed_resonance(position, watch, _probe(before, watch), _probe(after, watch), after_point=after_point)
     assert event.status == "bracketed" and event.mode == 2 and event.after_point == after_point
-    ref_model = reference.read_model(path)
-    orbit = reference.orbit_at_energy(ref_model, before.z0.numpy(), before.period, before.energy)
-    energies, distance = np.linspace(before.energy, after.energy, 21)[1:], []
-    for energy in energies:
-        orbit = reference.orbit_at_energy(ref_model, orbit.z0, orbit.period, energy)
-        distance.append(abs(np.trace(reference.flow(ref_model, orbit.z0, orbit.period, with_monodromy=True)[1]) - 4))
-    passage = energies[int(np.argmin(distance))]
+    passage = min(scipy_across_the_step, key=lambda sample: abs(sample[2] - 4.0))[0]
     assert abs(event.energy - passage) < 0.1 * (after.energy - before.energy)
     # the controller with locate_resonances off, one step from the point before (same step size)
     config = ContinuationConfig(stop=StopConfig(energy_max=0.03, max_points=60),
