@@ -213,17 +213,9 @@ def main(argv: list[str] | None = None) -> None:
     not_generated: dict[str, str] = {}
     if missing:
         print(f"generating {len(missing)} campaigns into {args.cache} ...", flush=True)
-        arguments = [(s, args.cache) for s in missing]
-        if args.jobs > 1:
-            import multiprocessing
-
-            with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
-                outcomes = list(pool.imap_unordered(hidden_effects._generate_one, arguments))
-        else:
-            outcomes = [hidden_effects._generate_one(argument) for argument in arguments]
-        not_generated = {name: reason for name, _, reason in outcomes if reason is not None}
-        for name, reason in not_generated.items():
-            print(f"{name}: not generated, left out of the scores: {reason}", flush=True)
+        not_generated = hidden_effects.generate_campaigns(missing, args.cache, args.jobs)
+        for name in not_generated:
+            print(f"{name}: left out of the scores", flush=True)
     todo = [s for s in todo if s.folder_name not in not_generated]
     generation_seconds = time.perf_counter() - began
     work = args.work or Path(tempfile.mkdtemp(prefix="diagnose_study_"))

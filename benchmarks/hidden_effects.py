@@ -46,6 +46,7 @@ import multiprocessing
 import os
 import shutil
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -1065,22 +1066,32 @@ def _generate_one(arguments: tuple[CaseSpec, Path]) -> tuple[str, float, str | N
     return spec.folder_name, time.perf_counter() - began, None
 
 
+def generate_campaigns(todo: list[CaseSpec], out: Path, jobs: int = 1) -> dict[str, str]:
+    """Generate (or reuse) the campaigns ``todo`` in ``out`` with ``jobs`` worker processes, printing
+    each as it finishes; returns those that could not be made, by folder name, with the reason."""
+    arguments = [(spec, out) for spec in todo]
+    failed: dict[str, str] = {}
+
+    def report(outcomes: Iterable[tuple[str, float, str | None]]) -> None:
+        for name, seconds, reason in outcomes:
+            print(f"{name}: {seconds:.1f} s" + ("" if reason is None else f", not generated: {reason}"), flush=True)
+            if reason is not None:
+                failed[name] = reason
+
+    if jobs > 1:
+        with multiprocessing.get_context("spawn").Pool(jobs) as pool:
+            report(pool.imap_unordered(_generate_one, arguments))
+    else:
+        report(map(_generate_one, arguments))
+    return failed
+
+
 def generate_all(out: Path, structures: list[str], types: list[str], seeds: int, jobs: int = 1) -> list[Path]:
-    """Generate (or reuse) every campaign; ``jobs`` worker processes."""
+    """Generate (or reuse) every campaign; ``jobs`` worker processes. The folders of those made."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     todo = specs(structures, types, seeds)
-    arguments = [(spec, out) for spec in todo]
-    failed = set()
-    if jobs > 1:
-        with multiprocessing.get_context("spawn").Pool(jobs) as pool:
-            outcomes = list(pool.imap_unordered(_generate_one, arguments))
-    else:
-        outcomes = [_generate_one(argument) for argument in arguments]
-    for name, seconds, reason in outcomes:
-        print(f"{name}: {seconds:.1f} s" + ("" if reason is None else f", not generated: {reason}"), flush=True)
-        if reason is not None:
-            failed.add(name)
+    failed = generate_campaigns(todo, out, jobs)
     return [out / spec.folder_name for spec in todo if spec.folder_name not in failed]
 
 
