@@ -700,8 +700,11 @@ def _strain_fractions(structure: Structure, values: np.ndarray, shapes: np.ndarr
     return out
 
 
-def build_case(spec: CaseSpec) -> Case:
-    """Draw the location, excitation and sensors, size the effect and assemble truth and nominal model."""
+def build_case(spec: CaseSpec, *, hardening_cubic: bool = False) -> Case:
+    """Draw the location, excitation and sensors, size the effect and assemble truth and nominal model.
+
+    ``hardening_cubic`` : a quadratic joint's cubic part is hardening whatever sign was drawn (see
+    :func:`generate`)."""
     structure = STRUCTURES[spec.structure]
     n = structure.n_dofs
     rng = spec.rng("case")
@@ -798,6 +801,9 @@ def build_case(spec: CaseSpec) -> Case:
             ratio = rng.uniform(0.15, 0.25) * rng.choice([-1.0, 1.0])
             k2 = ratio * k_conn / a_top
             k3 = 0.05 * k_conn / (0.75 * a_top**2) * rng.choice([-1.0, 1.0])
+            if hardening_cubic:
+                k3 = abs(k3)
+                sizing["cubic_made_hardening"] = True
             # quartic variant: an even term of the same sign with 40 % of the quadratic's force at the top level
             k4 = 0.4 * k2 / a_top**2 if spec.variant == "quartic" else 0.0
             law = QuadraticCubic(float(k2), float(k3), float(k4))
@@ -978,12 +984,29 @@ def is_complete(folder: Path) -> bool:
 
 
 def generate(spec: CaseSpec, out: Path, *, overwrite: bool = False) -> Path:
-    """Write the campaign of ``spec`` into ``out / spec.folder_name`` (skipped when already complete)."""
+    """Write the campaign of ``spec`` into ``out / spec.folder_name`` (skipped when already complete).
+
+    A quadratic joint whose drawn cubic part is softening can let the top level escape over the
+    restoring force's barrier, where another mode moves the connection more than the target mode
+    it was sized on; that case is drawn again with the cubic part hardening, so only campaigns that
+    cannot be integrated change. Raises :class:`SimulationFailed` when a campaign still cannot be.
+    """
     folder = Path(out) / spec.folder_name
     if is_complete(folder) and not overwrite:
         return folder
     began = time.process_time()
     case = build_case(spec)
+    try:
+        return _write_campaign(spec, case, folder, began)
+    except SimulationFailed:
+        if spec.type != "quadratic_stiffness" or case.truth["parameters"]["k3"] > 0:
+            raise
+    return _write_campaign(spec, build_case(spec, hardening_cubic=True), folder, began)
+
+
+def _write_campaign(spec: CaseSpec, case: Case, folder: Path, began: float) -> Path:
+    """Simulate every run of ``case`` and write the campaign into ``folder`` (staged, then renamed);
+    ``began`` is the process time the generation started at."""
     structure, system = case.structure, case.system
     staging = folder.with_name(folder.name + ".partial")
     shutil.rmtree(staging, ignore_errors=True)
