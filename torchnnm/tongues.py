@@ -92,7 +92,7 @@ def follow_branch_points(
     stored: Callable[[int], StoredTongue | None] | None = None,
 ) -> Iterator[SwitchedBranch]:
     """Continue, for up to ``max_points`` points each, every branch starting at a located bp or
-    at a resonance (located or guessed).
+    at a resonance (located, guessed or bracketed).
 
     Branches are numbered 1, 2, ... in the order they are started (a resonance gives two).
     ``on_point(number, point)`` is called as each point converges (storage, progress), so a long
@@ -104,7 +104,7 @@ def follow_branch_points(
     if max_points < 1:
         raise ValueError(f"max_points must be >= 1, got {max_points}")
     tongue_config = replace(config, stop=replace(config.stop, max_points=max_points))
-    # A resonance's seed needs only its rough place (a guess too); a null-vector switch a located bp.
+    # A resonance's seed needs only its rough place (a guess or a bracketed one too); a null-vector switch a located bp.
     located = [e for e in events if e.type == "bp" and (e.status == "located" or e.mode is not None)]
     number = 0
     for event in located:
