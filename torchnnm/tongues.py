@@ -104,7 +104,8 @@ def follow_branch_points(
     if max_points < 1:
         raise ValueError(f"max_points must be >= 1, got {max_points}")
     tongue_config = replace(config, stop=replace(config.stop, max_points=max_points))
-    # A resonance's seed needs only its rough place (a guess or a bracketed one too); a null-vector switch a located bp.
+    # A resonance's seed needs only its rough place (guessed or bracketed will do); a null-vector
+    # switch needs a located bp.
     located = [e for e in events if e.type == "bp" and (e.status == "located" or e.mode is not None)]
     number = 0
     for event in located:
