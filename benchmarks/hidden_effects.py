@@ -416,8 +416,8 @@ class Simulation:
 
 
 class SimulationFailed(RuntimeError):
-    """The true system's response could not be integrated over the record (it escaped: a drawn
-    softening law lost its restoring force somewhere in the sweep)."""
+    """The true system's response could not be integrated over the record (seen: a response that
+    escaped past a softening law's largest restoring force)."""
 
 
 def simulate(system: TrueSystem, force, times: np.ndarray, *, scale_x: np.ndarray | None = None,  # noqa: ANN001
@@ -1026,8 +1026,8 @@ def _write_campaign(spec: CaseSpec, case: Case, folder: Path, began: float) -> P
             probe = TrueSystem(system.mass, system.stiffness, system.damping, system.excitation)
             x_lin, v_lin = linear_response_fft(probe, sweep(times), spec.fs)
             sim = simulate(system, sweep, times, scale_x=np.abs(x_lin).max(axis=1), scale_v=np.abs(v_lin).max(axis=1))
-            if sim.status != 0 or not np.all(np.isfinite(sim.acceleration)):
-                raise RuntimeError(f"{spec.folder_name}: integration failed at level {level + 1}: {sim.message}")
+            if not np.all(np.isfinite(sim.acceleration)):  # a solver that stops raises in simulate
+                raise SimulationFailed(f"{spec.folder_name}: non-finite accelerations at level {level + 1}")
             rows = np.vstack([sim.force[None], sim.acceleration[case.measured]])
             noisy, noise = add_noise(rows, rng, spec.noise, spec.fs, structure.band, force_row=0)
             file = f"sweep_L{level + 1}.uff"
